@@ -1,0 +1,11 @@
+//! locus-sensors: measurement models and their noise.
+//!
+//! Every model is a pure function of the robot state. The same [`MeasurementModel`] value
+//! generates simulated readings in the engine (from the true pose) and predicts readings in
+//! the estimators (from sigma points or the linearisation point), so the simulated world and
+//! the filter can never disagree about what a sensor measures.
+#![warn(missing_docs)]
+
+pub mod model;
+
+pub use model::{MeasurementModel, PoseFix, RangeToPoints};

@@ -1,0 +1,140 @@
+//! The measurement-model interface and the models every study shares.
+
+use locus_worlds::wrap_angle;
+use nalgebra::{DMatrix, DVector, Vector3};
+
+/// A measurement `z = h(p) + eta`, `eta ~ N(0, R)`, of the robot state `p = [x, y, theta]`.
+pub trait MeasurementModel {
+    /// Number of scalar components of `z`.
+    fn dim(&self) -> usize;
+    /// The noise-free measurement `h(p)`.
+    fn predict(&self, state: &Vector3<f64>) -> DVector<f64>;
+    /// The Jacobian `dh/dp` at `state` (`dim x 3`), for the EKF.
+    fn jacobian(&self, state: &Vector3<f64>) -> DMatrix<f64>;
+    /// The measurement noise covariance `R` (`dim x dim`).
+    fn noise_covariance(&self) -> DMatrix<f64>;
+    /// `a - b`, angle-aware for components that are angles.
+    fn residual(&self, a: &DVector<f64>, b: &DVector<f64>) -> DVector<f64> {
+        a - b
+    }
+    /// Weighted mean of measurement vectors (angle-aware for angle components).
+    fn mean(&self, points: &[DVector<f64>], weights: &[f64]) -> DVector<f64> {
+        let mut m = DVector::zeros(self.dim());
+        for (p, w) in points.iter().zip(weights) {
+            m += p * *w;
+        }
+        m
+    }
+    /// When the measurement is a direct observation of the full pose, its covariance: the
+    /// non-Bayesian estimator resets to such a fix (thesis 4.1.3) and ignores everything else.
+    fn as_pose_fix(&self) -> Option<nalgebra::Matrix3<f64>> {
+        None
+    }
+}
+
+/// A direct absolute pose measurement `h(p) = p` with covariance `N` (thesis (4.3)), e.g. a
+/// landmark detection turned into a world-frame pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseFix {
+    /// Covariance `N` of `[x, y, theta]` (m^2, m*rad, rad^2).
+    pub covariance: nalgebra::Matrix3<f64>,
+}
+
+impl MeasurementModel for PoseFix {
+    fn dim(&self) -> usize {
+        3
+    }
+    fn predict(&self, state: &Vector3<f64>) -> DVector<f64> {
+        DVector::from_column_slice(state.as_slice())
+    }
+    fn jacobian(&self, _state: &Vector3<f64>) -> DMatrix<f64> {
+        DMatrix::identity(3, 3)
+    }
+    fn noise_covariance(&self) -> DMatrix<f64> {
+        DMatrix::from_iterator(3, 3, self.covariance.iter().copied())
+    }
+    fn residual(&self, a: &DVector<f64>, b: &DVector<f64>) -> DVector<f64> {
+        let mut r = a - b;
+        r[2] = wrap_angle(r[2]);
+        r
+    }
+    fn mean(&self, points: &[DVector<f64>], weights: &[f64]) -> DVector<f64> {
+        let (mut x, mut y, mut s, mut c) = (0.0, 0.0, 0.0, 0.0);
+        for (p, w) in points.iter().zip(weights) {
+            x += w * p[0];
+            y += w * p[1];
+            s += w * p[2].sin();
+            c += w * p[2].cos();
+        }
+        DVector::from_vec(vec![x, y, s.atan2(c)])
+    }
+    fn as_pose_fix(&self) -> Option<nalgebra::Matrix3<f64>> {
+        Some(self.covariance)
+    }
+}
+
+/// Euclidean ranges from the robot position to fixed points (e.g. UWB anchors), with
+/// independent variances `nu_i` (thesis (6.8)).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RangeToPoints {
+    /// The fixed points `[x, y]` in metres.
+    pub points: Vec<[f64; 2]>,
+    /// Range variances `nu_i` in m^2, one per point.
+    pub variances_m2: Vec<f64>,
+}
+
+impl MeasurementModel for RangeToPoints {
+    fn dim(&self) -> usize {
+        self.points.len()
+    }
+    fn predict(&self, state: &Vector3<f64>) -> DVector<f64> {
+        DVector::from_iterator(
+            self.points.len(),
+            self.points.iter().map(|a| ((state[0] - a[0]).powi(2) + (state[1] - a[1]).powi(2)).sqrt()),
+        )
+    }
+    fn jacobian(&self, state: &Vector3<f64>) -> DMatrix<f64> {
+        let mut j = DMatrix::zeros(self.points.len(), 3);
+        for (i, a) in self.points.iter().enumerate() {
+            let (dx, dy) = (state[0] - a[0], state[1] - a[1]);
+            // At the anchor itself the range is not differentiable; zero gradient keeps the
+            // EKF update finite (it simply learns nothing from that component).
+            let d = (dx * dx + dy * dy).sqrt().max(1e-12);
+            j[(i, 0)] = dx / d;
+            j[(i, 1)] = dy / d;
+        }
+        j
+    }
+    fn noise_covariance(&self) -> DMatrix<f64> {
+        DMatrix::from_diagonal(&DVector::from_column_slice(&self.variances_m2))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn range_jacobian_matches_finite_difference() {
+        let m = RangeToPoints { points: vec![[1.0, 2.0], [-3.0, 0.5]], variances_m2: vec![0.01, 0.01] };
+        let x = Vector3::new(0.3, -0.7, 0.2);
+        let j = m.jacobian(&x);
+        for k in 0..2 {
+            let mut xp = x;
+            xp[k] += 1e-6;
+            let fd = (m.predict(&xp) - m.predict(&x)) / 1e-6;
+            for i in 0..2 {
+                assert!((fd[i] - j[(i, k)]).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn pose_fix_residual_wraps() {
+        let m = PoseFix { covariance: nalgebra::Matrix3::identity() };
+        let a = DVector::from_vec(vec![0.0, 0.0, 3.1]);
+        let b = DVector::from_vec(vec![0.0, 0.0, -3.1]);
+        let r = m.residual(&a, &b);
+        assert!((r[2] - (6.2 - 2.0 * std::f64::consts::PI)).abs() < 1e-12);
+    }
+}
