@@ -1,0 +1,290 @@
+use super::*;
+use crate::kinematics::{FriWalk, Unicycle};
+use locus_sensors::{PoseFix, RangeToPoints};
+use proptest::prelude::*;
+use std::f64::consts::PI;
+
+fn unicycle() -> Body {
+    Body::Unicycle(Unicycle {
+        wheel_radius_left_m: 0.05,
+        wheel_radius_right_m: 0.05,
+        track_width_m: 0.5,
+        k_left_sqrt_m: 0.004,
+        k_right_sqrt_m: 0.004,
+        encoder_ticks_per_rev: None,
+    })
+}
+
+fn anchors() -> RangeToPoints {
+    // Thesis Table 6.1, nu = 1e-2 m^2 (thesis 6.5).
+    RangeToPoints {
+        points: vec![[1.76, -5.3], [-7.2, -5.3], [-7.2, 1.9], [1.9, 1.9], [-1.9, 5.3]],
+        variances_m2: vec![1e-2; 5],
+    }
+}
+
+fn specs() -> Vec<EstimatorSpec> {
+    vec![
+        EstimatorSpec::Ekf,
+        EstimatorSpec::ukf_default(),
+        EstimatorSpec::Ukf { alpha: 1.0, beta: 2.0, kappa: 0.0, redraw_sigma_points: true },
+        EstimatorSpec::Nbe,
+    ]
+}
+
+fn cov0() -> Matrix3<f64> {
+    Matrix3::new(0.01, 0.002, 0.0, 0.002, 0.02, 0.001, 0.0, 0.001, 0.005)
+}
+
+#[test]
+fn labels_and_spec_serde() {
+    let labels: Vec<String> = specs().iter().map(|s| s.label()).collect();
+    assert_eq!(labels, ["ekf", "ukf", "ukf", "nbe"]);
+    let ukf: EstimatorSpec = serde_json::from_str(r#"{"Ukf":{}}"#).expect("all UKF fields default");
+    assert_eq!(ukf, EstimatorSpec::ukf_default());
+    let ukf: EstimatorSpec =
+        serde_json::from_str(r#"{"Ukf":{"alpha":0.5,"redraw_sigma_points":true}}"#).expect("valid");
+    assert_eq!(ukf, EstimatorSpec::Ukf { alpha: 0.5, beta: 2.0, kappa: 0.0, redraw_sigma_points: true });
+    assert!(serde_json::from_str::<EstimatorSpec>(r#"{"Ukf":{"gamma":1}}"#).is_err());
+    assert_eq!(serde_json::from_str::<EstimatorSpec>(r#""Nbe""#).expect("unit variant"), EstimatorSpec::Nbe);
+    for s in specs() {
+        let e = Estimator::new(&s, &Pose::default(), &cov0()).expect("valid");
+        assert_eq!(e.label(), s.label());
+    }
+}
+
+#[test]
+fn invalid_specs_name_the_field() {
+    let bad = [
+        (EstimatorSpec::Ukf { alpha: 0.0, beta: 2.0, kappa: 0.0, redraw_sigma_points: false }, "alpha"),
+        (EstimatorSpec::Ukf { alpha: 0.5, beta: f64::NAN, kappa: 0.0, redraw_sigma_points: false }, "beta"),
+        (EstimatorSpec::Ukf { alpha: 0.5, beta: 2.0, kappa: -3.0, redraw_sigma_points: false }, "kappa"),
+    ];
+    for (spec, field) in bad {
+        assert_eq!(spec.validate().unwrap_err().field, field);
+        match Estimator::new(&spec, &Pose::default(), &cov0()) {
+            Err(EstimatorError::InvalidSpec(e)) => assert_eq!(e.field, field),
+            other => panic!("expected InvalidSpec, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn ekf_and_nbe_predict_is_4_4() {
+    let body = unicycle();
+    let pose = Pose::new(1.0, 2.0, 0.4);
+    let input = OdometryInput::Wheels { left_m: 0.05, right_m: 0.07 };
+    let (a, b) = body.jacobians(&pose, &input);
+    let expected = a * cov0() * a.transpose() + b * body.input_covariance(&input) * b.transpose();
+    for spec in [EstimatorSpec::Ekf, EstimatorSpec::Nbe] {
+        let mut e = Estimator::new(&spec, &pose, &cov0()).expect("valid");
+        e.predict(&body, &input).expect("finite");
+        assert!((e.covariance() - expected).norm() < 1e-15);
+        assert_eq!(e.pose(), body.propagate(&pose, &input));
+    }
+}
+
+#[test]
+fn nbe_resets_on_pose_fix_and_ignores_ranges() {
+    let n = Matrix3::new(34e-4, -2e-6, -1e-6, -2e-6, 30e-4, -8e-6, -1e-6, -8e-6, 1e-3);
+    let mut e = Estimator::new(&EstimatorSpec::Nbe, &Pose::default(), &cov0()).expect("valid");
+    let out = e.update(&anchors(), &DVector::from_element(5, 3.0)).expect("ignored is not an error");
+    assert_eq!(out, UpdateOutcome::Ignored);
+    assert_eq!(e.covariance(), cov0());
+    let fix = PoseFix { covariance: n };
+    let out = e.update(&fix, &DVector::from_vec(vec![1.0, 2.0, 3.5])).expect("valid fix");
+    assert_eq!(out, UpdateOutcome::Reset);
+    assert_eq!(e.covariance(), n);
+    let p = e.pose();
+    assert!((p.x_m - 1.0).abs() < 1e-15 && (p.theta_rad - (3.5 - 2.0 * PI)).abs() < 1e-15);
+}
+
+#[test]
+fn ekf_pose_fix_update_is_the_information_form() {
+    let x0 = Pose::new(0.3, -0.2, 0.1);
+    let n = Matrix3::from_diagonal(&Vector3::new(0.02, 0.01, 0.003));
+    let z = Vector3::new(0.4, -0.1, 0.15);
+    let mut e = Estimator::new(&EstimatorSpec::Ekf, &x0, &cov0()).expect("valid");
+    let out = e.update(&PoseFix { covariance: n }, &DVector::from_column_slice(z.as_slice())).expect("update");
+    let pi = cov0().try_inverse().expect("PD");
+    let ni = n.try_inverse().expect("PD");
+    let post = (pi + ni).try_inverse().expect("PD");
+    let mean = post * (pi * x0.to_vector() + ni * z);
+    assert!((e.covariance() - post).norm() < 1e-14);
+    assert!((e.pose().to_vector() - mean).norm() < 1e-14);
+    let UpdateOutcome::Fused { nis } = out else { panic!("EKF fuses") };
+    let y = z - x0.to_vector();
+    assert!((nis - y.dot(&((cov0() + n).try_inverse().expect("PD") * y))).abs() < 1e-12);
+}
+
+#[test]
+fn ukf_sigma_points_reproduce_mean_and_covariance() {
+    for spec in [
+        EstimatorSpec::ukf_default(),
+        EstimatorSpec::Ukf { alpha: 1e-3, beta: 2.0, kappa: 0.0, redraw_sigma_points: false },
+        EstimatorSpec::Ukf { alpha: 1.0, beta: 0.0, kappa: 2.0, redraw_sigma_points: true },
+    ] {
+        let Estimator::Ukf(f) = Estimator::new(&spec, &Pose::new(1.0, 2.0, 0.3), &cov0()).expect("valid") else {
+            panic!("a UKF spec builds a UKF")
+        };
+        let (wm, wc) = f.weights();
+        assert!((wm.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        let pts = f.sigma_points().expect("PD");
+        let mean = pts.iter().zip(wm).fold(Vector3::zeros(), |a, (p, w)| a + p * *w);
+        let cov = pts.iter().zip(wc).fold(Matrix3::zeros(), |a, (p, w)| {
+            let d = p - Vector3::new(1.0, 2.0, 0.3);
+            a + d * d.transpose() * *w
+        });
+        // alpha = 1e-3 weights are ~1e6: cancellation costs ~6 digits.
+        assert!((mean - Vector3::new(1.0, 2.0, 0.3)).norm() < 1e-8, "{spec:?}");
+        // The centre point has zero deviation, so Wc_0's extra (1 - alpha^2 + beta) is inert.
+        assert!((cov - cov0()).norm() < 1e-9 * cov0().norm().max(1.0) * 10.0, "{spec:?}: {cov}");
+    }
+}
+
+#[test]
+fn ukf_and_ekf_agree_for_nearly_linear_steps() {
+    // Small uncertainty and short steps: the UT and the linearisation coincide to second order.
+    let p0 = cov0() * 1e-4;
+    let body = unicycle();
+    let input = OdometryInput::Wheels { left_m: 0.02, right_m: 0.021 };
+    let mut ekf = Estimator::new(&EstimatorSpec::Ekf, &Pose::new(-1.0, 0.5, 0.2), &p0).expect("valid");
+    let mut ukf = Estimator::new(&EstimatorSpec::ukf_default(), &Pose::new(-1.0, 0.5, 0.2), &p0).expect("valid");
+    for _ in 0..20 {
+        ekf.predict(&body, &input).expect("ok");
+        ukf.predict(&body, &input).expect("ok");
+    }
+    let z = DVector::from_iterator(5, anchors().predict(&ekf.pose().to_vector()).iter().map(|r| r + 0.01));
+    ekf.update(&anchors(), &z).expect("ok");
+    ukf.update(&anchors(), &z).expect("ok");
+    let rel = (ekf.covariance() - ukf.covariance()).norm() / ekf.covariance().norm();
+    assert!(rel < 1e-3, "relative covariance difference {rel}");
+    assert!((ekf.pose().to_vector() - ukf.pose().to_vector()).norm() < 1e-5);
+}
+
+#[test]
+fn ukf_handles_heading_across_pi() {
+    // Sigma points straddle +-pi: the circular mean and wrapped residuals keep the mean at pi
+    // and the heading variance unchanged (no 2 pi jumps).
+    let p0 = Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, 0.01));
+    let mut ukf = Estimator::new(&EstimatorSpec::ukf_default(), &Pose::new(0.0, 0.0, PI), &p0).expect("valid");
+    let body = unicycle();
+    ukf.predict(&body, &OdometryInput::Wheels { left_m: 0.0, right_m: 0.0 }).expect("ok");
+    assert!(wrap_angle(ukf.pose().theta_rad - PI).abs() < 1e-12);
+    assert!((ukf.covariance()[(2, 2)] - 0.01).abs() < 1e-6, "{}", ukf.covariance());
+}
+
+#[test]
+fn singular_start_and_error_paths() {
+    let body = unicycle();
+    for spec in specs() {
+        // A perfectly known start is legal (UKF uses the symmetric square root).
+        let mut e = Estimator::new(&spec, &Pose::default(), &Matrix3::zeros()).expect("zero covariance is PSD");
+        e.predict(&body, &OdometryInput::Wheels { left_m: 0.1, right_m: 0.1 }).expect("ok");
+        assert!(e.covariance()[(0, 0)] > 0.0);
+        let before = e.clone();
+        // Non-finite odometry is refused and the state is unchanged.
+        let err = e.predict(&body, &OdometryInput::Wheels { left_m: f64::NAN, right_m: 0.1 }).unwrap_err();
+        assert!(matches!(err, EstimatorError::InvalidInput { stage: "predict", .. }), "{err}");
+        assert_eq!(e, before);
+        if spec != EstimatorSpec::Nbe {
+            let err = e.update(&anchors(), &DVector::from_element(4, 1.0)).unwrap_err();
+            assert!(matches!(err, EstimatorError::DimensionMismatch { what: "z", expected: 5, got: 4 }), "{err}");
+            // Zero measurement noise and zero prior along the measured directions: S singular.
+            let mut exact = Estimator::new(&spec, &Pose::default(), &Matrix3::zeros()).expect("valid");
+            let fix = PoseFix { covariance: Matrix3::zeros() };
+            let err = exact.update(&fix, &DVector::from_element(3, 0.0)).unwrap_err();
+            assert!(matches!(err, EstimatorError::SingularInnovation { .. }), "{}: {err}", spec.label());
+            assert_eq!(exact.covariance(), Matrix3::zeros());
+        }
+        assert_eq!(e, before);
+    }
+    let indefinite = Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0);
+    for spec in specs() {
+        match Estimator::new(&spec, &Pose::default(), &indefinite) {
+            Err(EstimatorError::NonPsdCovariance { min_eigenvalue, .. }) => {
+                assert!((min_eigenvalue + 1.0).abs() < 1e-12)
+            }
+            other => panic!("expected NonPsdCovariance, got {other:?}"),
+        }
+        let err = Estimator::new(&spec, &Pose { x_m: f64::NAN, y_m: 0.0, theta_rad: 0.0 }, &cov0()).unwrap_err();
+        assert!(matches!(err, EstimatorError::InvalidInput { stage: "new", .. }));
+        let mut e = Estimator::new(&spec, &Pose::default(), &cov0()).expect("valid");
+        assert!(e.reset(&Pose::new(1.0, 1.0, 1.0), &indefinite).is_err());
+        e.reset(&Pose::new(1.0, 1.0, 7.0), &(cov0() * 2.0)).expect("valid reset");
+        assert!((e.pose().theta_rad - (7.0 - 2.0 * PI)).abs() < 1e-12 && e.covariance() == cov0() * 2.0);
+    }
+}
+
+#[test]
+fn friwalk_predict_all_estimators() {
+    let body = Body::FriWalk(FriWalk::default());
+    let input = OdometryInput::Velocity { v_mps: 0.8, omega_radps: 0.3, dt_s: 0.2 };
+    for spec in specs() {
+        let mut e = Estimator::new(&spec, &Pose::default(), &Matrix3::zeros()).expect("valid");
+        for _ in 0..50 {
+            e.predict(&body, &input).expect("ok");
+        }
+        // 50 steps of 0.2 s on a 0.8 m/s, 0.3 rad/s circle; Euler ends near the arc end.
+        let p = e.pose();
+        assert!((p.theta_rad - wrap_angle(3.0)).abs() < 1e-9, "{p:?}");
+        assert!(u_p_of(&e) > 0.0);
+    }
+}
+
+fn u_p_of(e: &Estimator) -> f64 {
+    crate::metrics::u_p(&e.covariance())
+}
+
+/// Random predict/update sequences.
+#[derive(Clone, Debug)]
+enum Step {
+    Predict(f64, f64),
+    Ranges(Vec<f64>),
+    Fix(f64, f64, f64),
+}
+
+fn step_strategy() -> impl Strategy<Value = Step> {
+    prop_oneof![
+        4 => (-0.3f64..0.3, -0.3f64..0.3).prop_map(|(l, r)| Step::Predict(l, r)),
+        1 => proptest::collection::vec(-0.5f64..0.5, 5).prop_map(Step::Ranges),
+        1 => (-1.0f64..1.0, -1.0f64..1.0, -PI..PI).prop_map(|(x, y, t)| Step::Fix(x, y, t)),
+    ]
+}
+
+fn assert_sym_psd(p: &Matrix3<f64>) -> Result<(), TestCaseError> {
+    prop_assert!((p - p.transpose()).norm() == 0.0, "not symmetric: {}", p);
+    let min = p.symmetric_eigenvalues().min();
+    prop_assert!(min >= -1e-12 * p.norm().max(1e-300), "not PSD (min eig {}): {}", min, p);
+    Ok(())
+}
+
+proptest! {
+    #[test]
+    fn covariance_stays_symmetric_psd(
+        steps in proptest::collection::vec(step_strategy(), 1..40),
+        spec_index in 0usize..4,
+        heading in -PI..PI,
+    ) {
+        let spec = specs()[spec_index];
+        let body = unicycle();
+        let mut e = Estimator::new(&spec, &Pose::new(-2.0, 0.5, heading), &cov0()).expect("valid");
+        let fix = PoseFix { covariance: Matrix3::new(34e-4, -2e-6, -1e-6, -2e-6, 30e-4, -8e-6, -1e-6, -8e-6, 1e-3) };
+        for step in &steps {
+            match step {
+                Step::Predict(l, r) => e.predict(&body, &OdometryInput::Wheels { left_m: *l, right_m: *r }).expect("finite predict"),
+                Step::Ranges(noise) => {
+                    let truth = anchors().predict(&e.pose().to_vector());
+                    let z = DVector::from_iterator(5, truth.iter().zip(noise).map(|(t, n)| t + n));
+                    e.update(&anchors(), &z).expect("update with R > 0");
+                }
+                Step::Fix(x, y, t) => {
+                    e.update(&fix, &DVector::from_vec(vec![*x, *y, *t])).expect("update with N > 0");
+                }
+            }
+            assert_sym_psd(&e.covariance())?;
+            let p = e.pose();
+            prop_assert!(p.is_finite() && p.theta_rad > -PI && p.theta_rad <= PI);
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! locus-robots: robot bodies (unicycle, FriWalk), odometry noise, estimators (EKF, UKF, NBE),
+//! uncertainty metrics and guarantees, and drives (open-loop manoeuvres and tracked reference
+//! paths).
+//!
+//! Everything here is a pure library: no time passes and no events are scheduled. The engine
+//! samples [`Body::sample_reading`] for the simulated encoders, integrates [`Command`]s for the
+//! ground truth, and feeds the readings to an [`Estimator`].
+#![warn(missing_docs)]
+
+pub mod drives;
+pub mod estimators;
+pub mod kinematics;
+pub mod metrics;
+mod params;
+
+pub use drives::{Command, Drive, DriveError, DriveSpec, SpeedLimits};
+pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
+pub use kinematics::{Body, FriWalk, Mount, OdometryInput, Unicycle};
+pub use locus_worlds::{Pose, wrap_angle};
+pub use params::ParamError;
