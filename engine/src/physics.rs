@@ -1,0 +1,190 @@
+//! The rapier2d world: walls and obstacles as fixed colliders, robots as dynamic bodies.
+//!
+//! Robots are driven by commanded `(v, omega)`: every tick the body's velocity is *set* to move
+//! along its heading (no lateral component: the wheels do not slip sideways), then rapier
+//! integrates and resolves contacts. Walls and other robots therefore really stop a robot,
+//! and the ground truth of every study is the rapier body pose.
+//!
+//! Without contacts the commanded motion is integrated exactly: the linear velocity points
+//! along the mid-step heading `theta + omega dt / 2` with the chord factor
+//! `sinc(omega dt / 2)`, so after one tick the body lies exactly on the unicycle arc. The
+//! odometry model (an exact arc per sample) and the ground truth then agree up to rounding,
+//! and any estimation error comes from the modelled noise, not from integration error.
+
+use locus_worlds::StaticShape;
+use locus_worlds::{Pose, World, wrap_angle};
+use rapier2d_f64::prelude::*;
+use std::sync::Mutex;
+
+/// Collision groups: robots collide with everything; static geometry with robots.
+const ROBOT_GROUP: Group = Group::GROUP_1;
+const STATIC_GROUP: Group = Group::GROUP_2;
+
+/// The physics state of one simulation.
+pub struct Physics {
+    world: PhysicsWorld,
+    robots: Vec<RigidBodyHandle>,
+    robot_colliders: Vec<ColliderHandle>,
+    dt_s: f64,
+    events: ContactCollector,
+}
+
+/// A contact that started during the last step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Contact {
+    /// The robot index.
+    pub robot: usize,
+    /// The other robot, or `None` for static geometry.
+    pub other_robot: Option<usize>,
+}
+
+#[derive(Default)]
+struct ContactCollector {
+    started: Mutex<Vec<(ColliderHandle, ColliderHandle)>>,
+}
+
+impl EventHandler for ContactCollector {
+    fn handle_collision_event(
+        &self,
+        _bodies: &RigidBodySet,
+        _colliders: &ColliderSet,
+        event: CollisionEvent,
+        _contact_pair: Option<&ContactPair>,
+    ) {
+        if let CollisionEvent::Started(a, b, _) = event {
+            // A poisoned lock only means another push panicked; the data is still a Vec.
+            let mut v = self.started.lock().unwrap_or_else(|e| e.into_inner());
+            v.push((a, b));
+        }
+    }
+    fn handle_contact_force_event(
+        &self,
+        _dt: f64,
+        _bodies: &RigidBodySet,
+        _colliders: &ColliderSet,
+        _contact_pair: &ContactPair,
+        _total_force_magnitude: f64,
+    ) {
+    }
+    fn handle_soft_body_tear_event(&self, _soft_bodies: &SoftBodySet, _event: &SoftBodyTearEvent) {}
+}
+
+/// user_data tag of static colliders; robots carry their index.
+const STATIC_TAG: u128 = u128::MAX;
+
+fn v2(p: [f64; 2]) -> Vector {
+    Vector::new(p[0], p[1])
+}
+
+impl Physics {
+    /// A physics world holding the static geometry of `world`, stepping `dt_s` per tick.
+    pub fn new(world: &World, dt_s: f64) -> Self {
+        let mut pw = PhysicsWorld::new();
+        pw.gravity = Vector::ZERO;
+        pw.integration_parameters.dt = dt_s;
+        let groups = InteractionGroups::new(STATIC_GROUP, ROBOT_GROUP, InteractionTestMode::And);
+        for shape in world.static_shapes() {
+            let builder = match shape {
+                StaticShape::Box { center, half_extents, angle_rad } => Some(
+                    ColliderBuilder::cuboid(half_extents[0], half_extents[1])
+                        .position(Pose2::new(v2(center), angle_rad)),
+                ),
+                StaticShape::Circle { center, radius_m } => {
+                    Some(ColliderBuilder::ball(radius_m).translation(v2(center)))
+                }
+                StaticShape::ConvexPolygon { points } => {
+                    let pts: Vec<Vector> = points.iter().map(|p| v2(*p)).collect();
+                    ColliderBuilder::convex_hull(&pts)
+                }
+            };
+            // A degenerate polygon was rejected by world validation; skipping here is the
+            // defensive fallback, not a silent behaviour change.
+            if let Some(b) = builder {
+                pw.colliders.insert(b.collision_groups(groups).friction(0.0).user_data(STATIC_TAG).build());
+            }
+        }
+        Self { world: pw, robots: Vec::new(), robot_colliders: Vec::new(), dt_s, events: ContactCollector::default() }
+    }
+
+    /// Adds a robot body (a disk of `radius_m` centred on the axle mid-point, so the centre of
+    /// mass, and the point rapier rotates about, is the pose origin). Returns its index.
+    pub fn add_robot(&mut self, pose: &Pose, radius_m: f64) -> usize {
+        let index = self.robots.len();
+        let body = RigidBodyBuilder::dynamic()
+            .pose(Pose2::new(Vector::new(pose.x_m, pose.y_m), pose.theta_rad))
+            .can_sleep(false)
+            .user_data(index as u128)
+            .build();
+        let groups = InteractionGroups::new(ROBOT_GROUP, ROBOT_GROUP | STATIC_GROUP, InteractionTestMode::And);
+        let collider = ColliderBuilder::ball(radius_m)
+            .collision_groups(groups)
+            .friction(0.0)
+            .restitution(0.0)
+            .active_events(ActiveEvents::COLLISION_EVENTS)
+            .user_data(index as u128)
+            .build();
+        let h = self.world.bodies.insert(body);
+        let c = self.world.colliders.insert_with_parent(collider, h, &mut self.world.bodies);
+        self.robots.push(h);
+        self.robot_colliders.push(c);
+        index
+    }
+
+    /// The physics tick in seconds.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// Number of robots.
+    pub fn robot_count(&self) -> usize {
+        self.robots.len()
+    }
+
+    /// The current pose of robot `i` (ground truth).
+    pub fn pose(&self, i: usize) -> Pose {
+        let b = &self.world.bodies[self.robots[i]];
+        let t = b.translation();
+        Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(b.rotation().angle()) }
+    }
+
+    /// Sets robot `i`'s velocity for the next tick from its command.
+    pub fn command(&mut self, i: usize, v_mps: f64, omega_radps: f64) {
+        let dt = self.dt_s;
+        let b = &mut self.world.bodies[self.robots[i]];
+        let theta = b.rotation().angle();
+        let half = 0.5 * omega_radps * dt;
+        // sinc(half): chord length / arc length of the exact unicycle arc.
+        let chord = if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half };
+        let heading = theta + half;
+        let speed = v_mps * chord;
+        b.set_linvel(Vector::new(speed * heading.cos(), speed * heading.sin()), true);
+        b.set_angvel(omega_radps, true);
+    }
+
+    /// Advances one tick; returns the contacts that started during it.
+    pub fn step(&mut self) -> Vec<Contact> {
+        self.world.step_with_events(&(), &self.events);
+        let mut started = self.events.started.lock().unwrap_or_else(|e| e.into_inner());
+        let mut out = Vec::with_capacity(started.len());
+        for (a, b) in started.drain(..) {
+            let ua = self.world.colliders.get(a).map(|c| c.user_data);
+            let ub = self.world.colliders.get(b).map(|c| c.user_data);
+            let tag = |u: u128| if u == STATIC_TAG { None } else { Some(u as usize) };
+            match (ua.and_then(tag), ub.and_then(tag)) {
+                (Some(ra), Some(rb)) => {
+                    out.push(Contact { robot: ra, other_robot: Some(rb) });
+                    out.push(Contact { robot: rb, other_robot: Some(ra) });
+                }
+                (Some(r), None) | (None, Some(r)) => out.push(Contact { robot: r, other_robot: None }),
+                (None, None) => {}
+            }
+        }
+        out.sort_by_key(|c| (c.robot, c.other_robot));
+        out
+    }
+
+    /// True when every robot pose is finite (rapier quarantines bodies that are not).
+    pub fn all_finite(&self) -> bool {
+        (0..self.robots.len()).all(|i| self.pose(i).is_finite()) && self.world.quarantine().is_empty()
+    }
+}

@@ -1,0 +1,122 @@
+//! Telemetry: what a running simulation reports, and the [`Sink`] trait that receives it.
+//!
+//! The engine calls a sink synchronously from the event loop, in simulated-time order. Sinks
+//! are how files, recordings (Rerun) and study metrics observe a run without the engine knowing
+//! about any of them.
+
+use crate::time::SimTime;
+use locus_worlds::{Pose, World};
+use nalgebra::Matrix3;
+
+/// Static facts about one robot, reported once at the start of a run.
+#[derive(Clone, Debug)]
+pub struct RobotInfo {
+    /// Robot index in the simulation (stable for the run).
+    pub index: usize,
+    /// Robot name from the experiment.
+    pub name: String,
+    /// Body kind, e.g. `"unicycle"` or `"friwalk"`.
+    pub body: &'static str,
+    /// Collision radius of the body in metres.
+    pub radius_m: f64,
+    /// The path its drive intends to follow (world frame, metres), possibly empty.
+    pub planned_path: Vec<[f64; 2]>,
+    /// Labels of its estimators, in the order their estimates are reported.
+    pub estimators: Vec<String>,
+}
+
+/// One estimator's belief at a sample instant.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EstimateSample {
+    /// Estimate of the pose.
+    pub pose: Pose,
+    /// Covariance of `[x, y, theta]`.
+    pub covariance: Matrix3<f64>,
+}
+
+/// The state of one robot at a log sample instant.
+#[derive(Clone, Debug)]
+pub struct RobotSample<'a> {
+    /// Robot index.
+    pub robot: usize,
+    /// Ground truth (the rapier body pose).
+    pub true_pose: Pose,
+    /// One entry per estimator, in [`RobotInfo::estimators`] order.
+    pub estimates: &'a [EstimateSample],
+    /// The commanded forward speed (m/s) and turn rate (rad/s).
+    pub command_v_mps: f64,
+    /// The commanded turn rate (rad/s).
+    pub command_omega_radps: f64,
+}
+
+/// Something that happened at an instant, reported as it happens.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SimEvent {
+    /// A robot's body touched a wall, an obstacle or another robot.
+    Contact {
+        /// The robot.
+        robot: usize,
+        /// The other robot, or `None` for static geometry.
+        other_robot: Option<usize>,
+    },
+    /// A robot's drive reached the end of its path.
+    DriveFinished {
+        /// The robot.
+        robot: usize,
+    },
+}
+
+/// Receives telemetry from a running simulation.
+///
+/// All methods have empty defaults so a sink implements only what it needs.
+pub trait Sink {
+    /// Called once before the first event of a run.
+    fn begin_run(&mut self, _run: usize, _world: &World, _robots: &[RobotInfo]) {}
+    /// Called at every log sample instant, once per robot.
+    fn sample(&mut self, _t: SimTime, _sample: &RobotSample<'_>) {}
+    /// Called when an event happens.
+    fn event(&mut self, _t: SimTime, _event: &SimEvent) {}
+    /// Called once after the last event of a run.
+    fn end_run(&mut self, _run: usize, _t: SimTime) {}
+}
+
+/// A sink that ignores everything.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NullSink;
+
+impl Sink for NullSink {}
+
+/// Forwards every call to each of several sinks, in order.
+pub struct Tee<'a> {
+    sinks: Vec<&'a mut dyn Sink>,
+}
+
+impl<'a> Tee<'a> {
+    /// A sink fanning out to `sinks`.
+    pub fn new(sinks: Vec<&'a mut dyn Sink>) -> Self {
+        Self { sinks }
+    }
+}
+
+impl Sink for Tee<'_> {
+    fn begin_run(&mut self, run: usize, world: &World, robots: &[RobotInfo]) {
+        for s in &mut self.sinks {
+            s.begin_run(run, world, robots);
+        }
+    }
+    fn sample(&mut self, t: SimTime, sample: &RobotSample<'_>) {
+        for s in &mut self.sinks {
+            s.sample(t, sample);
+        }
+    }
+    fn event(&mut self, t: SimTime, event: &SimEvent) {
+        for s in &mut self.sinks {
+            s.event(t, event);
+        }
+    }
+    fn end_run(&mut self, run: usize, t: SimTime) {
+        for s in &mut self.sinks {
+            s.end_run(run, t);
+        }
+    }
+}
