@@ -1,0 +1,401 @@
+//! Monte Carlo batches: parallel runs, shards, merging, and writing the outputs.
+
+use crate::error::{Error, InputError, Result};
+use crate::output::{self, fmt_f64};
+use crate::schema::{LoadedExperiment, Study as StudySpec};
+use crate::setup::Prepared;
+use crate::studies::{Report, Study, consistency::Consistency};
+use crate::traces::TraceSink;
+use locus_engine::{NullSink, Sink};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A share of the Monte Carlo runs: shard `index` of `count` (0-based, like Kubernetes
+/// indexed jobs; a Slurm array `--array=0-(N-1)` maps directly).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// This shard, `0..count`.
+    pub index: usize,
+    /// Number of shards.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N`.
+    pub fn parse(s: &str) -> std::result::Result<Self, InputError> {
+        let bad = || InputError::field("--shard", format!("expected I/N with 0 <= I < N (e.g. 0/4), got {s:?}"));
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: usize = i.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+
+    /// The runs of this shard out of `runs`: a contiguous block, so shard outputs concatenate
+    /// in run order.
+    pub fn runs(&self, runs: usize) -> std::ops::Range<usize> {
+        let start = runs * self.index / self.count;
+        let end = runs * (self.index + 1) / self.count;
+        start..end
+    }
+}
+
+/// How to run a batch.
+pub struct BatchOptions<'a> {
+    /// Worker threads for Monte Carlo runs.
+    pub threads: usize,
+    /// Only this share of the runs.
+    pub shard: Option<Shard>,
+    /// Write per-step CSV traces.
+    pub trace: bool,
+    /// Write TUM trajectories.
+    pub tum: bool,
+    /// Also observes run 0 (a Rerun recording), if this shard has it.
+    pub run0_sink: Option<&'a mut dyn Sink>,
+    /// Called after every finished run with the number done so far.
+    pub progress: Option<&'a (dyn Fn(usize) + Sync)>,
+}
+
+/// What a batch produced.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// Files written, relative to the output directory.
+    pub files: Vec<PathBuf>,
+    /// The runs computed.
+    pub runs: std::ops::Range<usize>,
+}
+
+/// The shard file: every run record of one shard, enough for `locus merge` to produce exactly
+/// the unsharded outputs.
+#[derive(Serialize, Deserialize)]
+struct ShardFile<R> {
+    format: String,
+    experiment: String,
+    fingerprint: String,
+    quick: bool,
+    origin: PathBuf,
+    source: String,
+    shard: Shard,
+    runs: usize,
+    first_run: usize,
+    records: Vec<R>,
+}
+
+const SHARD_FORMAT: &str = "locus-shard-1";
+/// Name of the shard file inside a shard's output directory.
+pub const SHARD_FILE: &str = "shard.json";
+
+/// A stable fingerprint of the experiment text and mode, so shards of different experiments
+/// (or of a quick and a full run) are never merged.
+fn fingerprint(source: &str, quick: bool) -> String {
+    // FNV-1a 64: stable across platforms and Rust versions.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in source.bytes().chain([u8::from(quick)]) {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// Runs `prepared` and writes its outputs into `out_dir`.
+pub fn run(prepared: &Prepared, out_dir: &Path, opts: BatchOptions<'_>) -> Result<Outcome> {
+    match &prepared.experiment.study {
+        StudySpec::Consistency(p) => run_study(&Consistency { params: p.clone() }, prepared, out_dir, opts),
+    }
+}
+
+fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts: BatchOptions<'_>) -> Result<Outcome> {
+    if opts.threads == 0 {
+        return Err(InputError::field("--threads", "must be at least 1").into());
+    }
+    let total = prepared.experiment.runs;
+    let range = opts.shard.map(|s| s.runs(total)).unwrap_or(0..total);
+    let records = compute(study, prepared, range.clone(), out_dir, &mut opts)?;
+    let mut files = Vec::new();
+    if let Some(shard) = opts.shard {
+        let file = ShardFile {
+            format: SHARD_FORMAT.into(),
+            experiment: prepared.experiment.name.clone(),
+            fingerprint: fingerprint(&prepared.loaded.source, prepared.quick),
+            quick: prepared.quick,
+            origin: prepared.loaded.origin.clone(),
+            source: prepared.loaded.source.clone(),
+            shard,
+            runs: total,
+            first_run: range.start,
+            records,
+        };
+        let text = serde_json::to_vec(&file).map_err(|e| Error::Run(format!("serialising shard: {e}")))?;
+        output::write_atomic(&out_dir.join(SHARD_FILE), &text)?;
+        files.push(PathBuf::from(SHARD_FILE));
+    } else {
+        let report = study.report(prepared, &records)?;
+        files.extend(write_report(prepared, out_dir, report)?);
+    }
+    if opts.trace || opts.tum {
+        files.push(PathBuf::from("traces"));
+    }
+    Ok(Outcome { files, runs: range })
+}
+
+/// Runs `range` on `opts.threads` workers; records come back in run order whatever the
+/// thread count.
+fn compute<S: Study>(
+    study: &S,
+    prepared: &Prepared,
+    range: std::ops::Range<usize>,
+    out_dir: &Path,
+    opts: &mut BatchOptions<'_>,
+) -> Result<Vec<S::Run>> {
+    let n = range.len();
+    let slots: Vec<Mutex<Option<Result<S::Run>>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    let (trace, tum, progress) = (opts.trace, opts.tum, opts.progress);
+    let one = |run: usize, extra: Option<&mut dyn Sink>| -> Result<S::Run> {
+        let mut traces = TraceSink::new(trace, tum);
+        let mut null = NullSink;
+        let extra: &mut dyn Sink = extra.unwrap_or(&mut null);
+        let record = {
+            let mut tee = locus_engine::Tee::new(vec![&mut traces, extra]);
+            // Runs are the unit of parallelism; within a run the engine stays single-threaded.
+            study.run(prepared, run, 1, &mut tee)?
+        };
+        traces.write(out_dir, run)?;
+        Ok(record)
+    };
+    let worker = || {
+        loop {
+            if failed.load(Ordering::Relaxed) {
+                break;
+            }
+            let k = next.fetch_add(1, Ordering::Relaxed);
+            if k >= n {
+                break;
+            }
+            let run = range.start + k;
+            if run == 0 {
+                // Run 0 belongs to the calling thread (it owns the run-0 sink).
+                continue;
+            }
+            let r = one(run, None);
+            if r.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            *slots[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if let Some(p) = progress {
+                p(d);
+            }
+        }
+    };
+    let run0_here = range.contains(&0);
+    let run0_sink = opts.run0_sink.take();
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (1..opts.threads.min(n.max(1))).map(|_| s.spawn(&worker)).collect();
+        if run0_here {
+            let r = one(0, run0_sink);
+            if r.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            *slots[0].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if let Some(p) = progress {
+                p(d);
+            }
+        }
+        worker();
+        for h in handles {
+            // A panicking worker is a bug; surface it rather than hide a missing run.
+            h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+        }
+    });
+    let mut out = Vec::with_capacity(n);
+    for (k, slot) in slots.into_iter().enumerate() {
+        match slot.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            Some(Ok(r)) => out.push(r),
+            Some(Err(e)) => return Err(e),
+            None => {
+                return Err(Error::Run(format!("run {} was not computed (an earlier run failed)", range.start + k)));
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[derive(Serialize)]
+struct Summary<'a> {
+    experiment: &'a str,
+    seed: u64,
+    runs: usize,
+    study: &'a str,
+    quick: bool,
+    metrics: serde_json::Value,
+}
+
+fn write_report(prepared: &Prepared, out_dir: &Path, report: Report) -> Result<Vec<PathBuf>> {
+    let e = &prepared.experiment;
+    let summary = Summary {
+        experiment: &e.name,
+        seed: e.seed,
+        runs: e.runs,
+        study: e.study.name(),
+        quick: prepared.quick,
+        metrics: report.metrics,
+    };
+    let mut text =
+        serde_json::to_string_pretty(&summary).map_err(|e| Error::Run(format!("serialising summary: {e}")))?;
+    text.push('\n');
+    let mut files = Vec::new();
+    output::write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
+    files.push(PathBuf::from("summary.json"));
+    output::write_atomic(&out_dir.join("runs.csv"), report.runs_csv.as_str().as_bytes())?;
+    files.push(PathBuf::from("runs.csv"));
+    for (name, svg) in report.plots {
+        let rel = PathBuf::from("plots").join(name);
+        output::write_atomic(&out_dir.join(&rel), svg.as_bytes())?;
+        files.push(rel);
+    }
+    Ok(files)
+}
+
+/// Merges shard directories into the outputs of the unsharded run, written to `out_dir`
+/// (default: `out/<name>`). Returns the output directory and the files written.
+pub fn merge(dirs: &[PathBuf], out_dir: Option<&Path>) -> Result<(PathBuf, Vec<PathBuf>)> {
+    if dirs.is_empty() {
+        return Err(InputError::msg("merge needs at least one shard directory").into());
+    }
+    let mut shards: Vec<(PathBuf, serde_json::Value)> = Vec::new();
+    for d in dirs {
+        let path = d.join(SHARD_FILE);
+        let text = std::fs::read(&path).map_err(|e| {
+            Error::Input(
+                InputError::msg(format!(
+                    "cannot read shard file ({e}); was this directory written by `locus run --shard`?"
+                ))
+                .in_file(&path),
+            )
+        })?;
+        let v: serde_json::Value = serde_json::from_slice(&text)
+            .map_err(|e| Error::Input(InputError::msg(format!("not a locus shard file: {e}")).in_file(&path)))?;
+        shards.push((path, v));
+    }
+    let head = &shards[0].1;
+    let get_str = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_str()).map(str::to_string);
+    if get_str(head, "format").as_deref() != Some(SHARD_FORMAT) {
+        return Err(InputError::msg(format!("unsupported shard format (expected {SHARD_FORMAT})"))
+            .in_file(&shards[0].0)
+            .into());
+    }
+    let source = get_str(head, "source").unwrap_or_default();
+    let origin = PathBuf::from(get_str(head, "origin").unwrap_or_default());
+    let quick = head.get("quick").and_then(|q| q.as_bool()).unwrap_or(false);
+    let base = origin.parent().map(Path::to_path_buf).unwrap_or_default();
+    let loaded = LoadedExperiment::from_str(&source, &origin, &base)?;
+    let prepared = Prepared::new(&loaded, quick)?;
+    match &prepared.experiment.study {
+        StudySpec::Consistency(p) => merge_study(&Consistency { params: p.clone() }, &prepared, shards, out_dir),
+    }
+}
+
+fn merge_study<S: Study>(
+    study: &S,
+    prepared: &Prepared,
+    shards: Vec<(PathBuf, serde_json::Value)>,
+    out_dir: Option<&Path>,
+) -> Result<(PathBuf, Vec<PathBuf>)> {
+    let total = prepared.experiment.runs;
+    let fp = fingerprint(&prepared.loaded.source, prepared.quick);
+    let mut parts: Vec<(usize, Vec<S::Run>)> = Vec::new();
+    for (path, v) in shards {
+        let f: ShardFile<S::Run> = serde_json::from_value(v)
+            .map_err(|e| Error::Input(InputError::msg(format!("malformed shard file: {e}")).in_file(&path)))?;
+        if f.fingerprint != fp || f.runs != total {
+            return Err(InputError::msg(
+                "this shard belongs to a different experiment, seed or mode than the first one",
+            )
+            .in_file(&path)
+            .into());
+        }
+        if f.records.len() != f.shard.runs(total).len() || f.first_run != f.shard.runs(total).start {
+            return Err(InputError::msg("shard file is incomplete").in_file(&path).into());
+        }
+        parts.push((f.first_run, f.records));
+    }
+    parts.sort_by_key(|p| p.0);
+    let mut records = Vec::with_capacity(total);
+    for (first, recs) in parts {
+        if first != records.len() {
+            return Err(InputError::msg(format!(
+                "shards do not cover the runs exactly once: expected a shard starting at run {}, got one starting at run {first}",
+                records.len()
+            ))
+            .into());
+        }
+        records.extend(recs);
+    }
+    if records.len() != total {
+        return Err(InputError::msg(format!(
+            "shards cover {} of {total} runs; pass every shard directory",
+            records.len()
+        ))
+        .into());
+    }
+    let out = out_dir.map(Path::to_path_buf).unwrap_or_else(|| default_out_dir(&prepared.experiment.name));
+    let report = study.report(prepared, &records)?;
+    let files = write_report(prepared, &out, report)?;
+    Ok((out, files))
+}
+
+/// `out/<name>`.
+pub fn default_out_dir(name: &str) -> PathBuf {
+    PathBuf::from("out").join(name)
+}
+
+/// A line-per-item description of what `prepared` would run (for `locus check`).
+pub fn describe(prepared: &Prepared) -> String {
+    let e = &prepared.experiment;
+    let mut s = String::new();
+    use std::fmt::Write as _;
+    let _ = writeln!(s, "experiment {} ({}): {}", e.name, e.study.name(), e.description);
+    let _ = writeln!(
+        s,
+        "  world {} ({:.1} x {:.1} m, {} walls, {} obstacles, {} anchors)",
+        prepared.world.name(),
+        prepared.world.bounds().max[0] - prepared.world.bounds().min[0],
+        prepared.world.bounds().max[1] - prepared.world.bounds().min[1],
+        prepared.world.walls().len(),
+        prepared.world.obstacles().len(),
+        prepared.world.anchors().len()
+    );
+    let _ = writeln!(
+        s,
+        "  {} runs x {} s simulated, physics tick {} s, samples every {} s, seed {}{}",
+        e.runs,
+        fmt_f64(e.duration_s),
+        fmt_f64(e.physics_tick_s),
+        fmt_f64(e.log_period_s),
+        e.seed,
+        if prepared.quick { " (quick)" } else { "" }
+    );
+    for (r, c) in e.robots.iter().zip(prepared.robot_configs()) {
+        let labels: Vec<String> = r.estimators.iter().map(|x| x.label()).collect();
+        let _ = writeln!(
+            s,
+            "  robot {}: {} at ({}, {}, {}) rad, estimators [{}], odometry every {} s",
+            r.name,
+            r.body.kind(),
+            fmt_f64(c.start.x_m),
+            fmt_f64(c.start.y_m),
+            fmt_f64(c.start.theta_rad),
+            labels.join(", "),
+            fmt_f64(c.odometry_period_ns as f64 * 1e-9)
+        );
+    }
+    s
+}

@@ -1,0 +1,90 @@
+//! Errors of the experiment layer: bad input (exit 2) versus failures while running (exit 1).
+
+use std::fmt;
+use std::path::PathBuf;
+
+/// Bad input: a file, a field or a command-line value a user must fix.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputError {
+    /// The file, when the problem is in one.
+    pub file: Option<PathBuf>,
+    /// 1-based line and column, when known.
+    pub position: Option<(usize, usize)>,
+    /// The field path (`robots[1].body.k_left_sqrt_m`), when known.
+    pub field: Option<String>,
+    /// What is wrong and what was expected.
+    pub message: String,
+}
+
+impl InputError {
+    /// An error with only a message.
+    pub fn msg(message: impl Into<String>) -> Self {
+        Self { file: None, position: None, field: None, message: message.into() }
+    }
+
+    /// An error about a field.
+    pub fn field(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { file: None, position: None, field: Some(field.into()), message: message.into() }
+    }
+
+    /// Attaches the file name.
+    pub fn in_file(mut self, file: impl Into<PathBuf>) -> Self {
+        self.file = Some(file.into());
+        self
+    }
+}
+
+impl fmt::Display for InputError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(file) = &self.file {
+            write!(f, "{}", file.display())?;
+            if let Some((l, c)) = self.position {
+                write!(f, ":{l}:{c}")?;
+            }
+            write!(f, ": ")?;
+        }
+        if let Some(field) = &self.field {
+            write!(f, "{field}: ")?;
+        }
+        write!(f, "{}", self.message)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+/// Any failure of the experiment layer.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The input is wrong (exit code 2).
+    #[error("{0}")]
+    Input(#[from] InputError),
+    /// Something failed while running (exit code 1).
+    #[error("{0}")]
+    Run(String),
+    /// Reading or writing a file failed (exit code 1).
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+impl Error {
+    /// The process exit code for this error: 2 for bad input, 1 otherwise.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Error::Input(_) => 2,
+            _ => 1,
+        }
+    }
+
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io { path: path.into(), source }
+    }
+}
+
+/// Result alias of the experiment layer.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,351 @@
+//! The RON experiment schema, its loading and its validation.
+//!
+//! An experiment file names a world, the robots (body, drive, estimators) and a study. Parse
+//! errors carry the line and column ron reports; validation errors (a negative noise, a robot
+//! inside a wall) are located in the source with [`crate::ronpath`], so every message names
+//! the file, the line and the field.
+
+use crate::error::InputError;
+use crate::ronpath;
+use locus_robots::drives::DriveSpec;
+use locus_robots::estimators::EstimatorSpec;
+use locus_robots::kinematics::Body;
+use locus_worlds::Pose;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One experiment: what to simulate, how often, and what to measure.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Experiment {
+    /// Short name; the default output directory is `out/<name>`.
+    pub name: String,
+    /// One line saying what the experiment shows (for `locus list`).
+    #[serde(default)]
+    pub description: String,
+    /// The experiment seed; every random stream derives from it.
+    pub seed: u64,
+    /// Number of Monte Carlo runs.
+    pub runs: usize,
+    /// The world.
+    pub world: WorldSource,
+    /// Simulated duration of one run, s.
+    pub duration_s: f64,
+    /// Physics tick, s (default 0.01).
+    #[serde(default = "default_physics_tick_s")]
+    pub physics_tick_s: f64,
+    /// Telemetry / metric sample period, s (default 0.1).
+    #[serde(default = "default_log_period_s")]
+    pub log_period_s: f64,
+    /// The robots.
+    pub robots: Vec<RobotEntry>,
+    /// What to measure.
+    pub study: Study,
+    /// Overrides applied by `--quick` (a run of seconds for CI and smoke tests).
+    #[serde(default)]
+    pub quick: Quick,
+}
+
+fn default_physics_tick_s() -> f64 {
+    0.01
+}
+fn default_log_period_s() -> f64 {
+    0.1
+}
+
+/// Where the world comes from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum WorldSource {
+    /// A built-in world by name (`uwb_arena`, `corridor`, `floor`, `rfid_corridor`).
+    Builtin(String),
+    /// A RON map file, relative to the experiment file.
+    File(String),
+    /// An EWAP pedestrian dataset directory (`obsmat.txt` + `map.xml`), relative to the
+    /// experiment file; its recorded paths are available to `Replay` drives.
+    Ewap(String),
+}
+
+/// Overrides for `--quick`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Quick {
+    /// Runs in quick mode (default: min(runs, 3)).
+    #[serde(default)]
+    pub runs: Option<usize>,
+    /// Duration in quick mode, s (default: min(duration_s, 10)).
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+}
+
+/// One robot.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotEntry {
+    /// Unique name.
+    pub name: String,
+    /// Kinematics and odometry model.
+    pub body: Body,
+    /// True initial pose (required except for `Replay` drives, which start on their path).
+    #[serde(default)]
+    pub start: Option<Pose>,
+    /// How it moves.
+    pub drive: DriveSpec,
+    /// Estimators fed with the same odometry (default: `[Ukf()]`).
+    #[serde(default = "default_estimators")]
+    pub estimators: Vec<EstimatorSpec>,
+    /// Standard deviations of the initial estimate error (the initial covariance is diagonal).
+    #[serde(default)]
+    pub initial_sigma: InitialSigma,
+    /// Encoder sample rate, Hz (default: 100 Hz for a unicycle, `1/odometry_period_s` for a
+    /// FriWalk).
+    #[serde(default)]
+    pub odometry_rate_hz: Option<f64>,
+    /// Controller rate, Hz (default 100).
+    #[serde(default = "default_control_rate_hz")]
+    pub control_rate_hz: f64,
+}
+
+fn default_estimators() -> Vec<EstimatorSpec> {
+    vec![EstimatorSpec::ukf_default()]
+}
+fn default_control_rate_hz() -> f64 {
+    100.0
+}
+
+/// Standard deviations of the initial estimate error.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialSigma {
+    /// Along x, m.
+    pub x_m: f64,
+    /// Along y, m.
+    pub y_m: f64,
+    /// Heading, rad.
+    pub theta_rad: f64,
+}
+
+impl Default for InitialSigma {
+    /// 1 cm and 0.01 rad: small, but not zero, so NEES is defined from the first sample.
+    fn default() -> Self {
+        Self { x_m: 0.01, y_m: 0.01, theta_rad: 0.01 }
+    }
+}
+
+/// What to measure.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub enum Study {
+    /// Odometry-only consistency: do predicted covariances match the real error?
+    Consistency(ConsistencyParams),
+}
+
+impl Study {
+    /// The study's name in outputs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Study::Consistency(_) => "consistency",
+        }
+    }
+}
+
+/// Parameters of the consistency study.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConsistencyParams {
+    /// Radius of the guarantee `Pr[||e_xy|| < lambda]`, m.
+    pub lambda_m: f64,
+    /// Confidence of the NEES bounds (default 0.95).
+    #[serde(default = "default_confidence")]
+    pub nees_confidence: f64,
+}
+
+fn default_confidence() -> f64 {
+    0.95
+}
+
+/// A parsed experiment with the file it came from (for relative paths and error positions).
+#[derive(Clone, Debug)]
+pub struct LoadedExperiment {
+    /// The experiment.
+    pub experiment: Experiment,
+    /// The file (or a pseudo-name for embedded experiments).
+    pub origin: PathBuf,
+    /// The directory relative paths resolve against.
+    pub base_dir: PathBuf,
+    /// The source text.
+    pub source: String,
+}
+
+/// The RON options every locus file is read with: `Some` may be omitted and newtype variants
+/// unwrapped, so a user writes `body: Unicycle(k_left_sqrt_m: 0.004, ...)`.
+pub fn ron_options() -> ron::Options {
+    use ron::extensions::Extensions;
+    ron::Options::default().with_default_extension(Extensions::IMPLICIT_SOME | Extensions::UNWRAP_VARIANT_NEWTYPES)
+}
+
+impl LoadedExperiment {
+    /// Reads and validates an experiment file.
+    pub fn from_file(path: &Path) -> Result<Self, InputError> {
+        let source = std::fs::read_to_string(path)
+            .map_err(|e| InputError::msg(format!("cannot read experiment file: {e}")).in_file(path))?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Self::from_str(&source, path, &base)
+    }
+
+    /// Parses and validates experiment text. `origin` names it in messages.
+    pub fn from_str(source: &str, origin: &Path, base_dir: &Path) -> Result<Self, InputError> {
+        let experiment: Experiment = ron_options().from_str(source).map_err(|e| InputError {
+            file: Some(origin.to_path_buf()),
+            position: Some((e.span.start.line, e.span.start.col)),
+            field: None,
+            message: e.code.to_string(),
+        })?;
+        let loaded = Self {
+            experiment,
+            origin: origin.to_path_buf(),
+            base_dir: base_dir.to_path_buf(),
+            source: source.to_string(),
+        };
+        loaded.experiment.validate().map_err(|e| loaded.locate(e))?;
+        Ok(loaded)
+    }
+
+    /// Adds file and position to an error about a field of this experiment.
+    pub fn locate(&self, mut e: InputError) -> InputError {
+        e.file = Some(self.origin.clone());
+        if e.position.is_none()
+            && let Some(field) = &e.field
+            && let Some(path) = ronpath::parse_path(field)
+            && let Some(p) = ronpath::locate(&self.source, &path)
+        {
+            e.position = Some((p.line, p.column));
+        }
+        e
+    }
+
+    /// Resolves a path written in the experiment relative to its directory.
+    pub fn resolve(&self, p: &str) -> PathBuf {
+        let path = Path::new(p);
+        if path.is_absolute() { path.to_path_buf() } else { self.base_dir.join(path) }
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), InputError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(InputError::field(field, format!("must be a finite number > 0, got {v}")))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), InputError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(InputError::field(field, format!("must be a finite number >= 0, got {v}")))
+    }
+}
+
+impl Experiment {
+    /// Checks every value that does not need the world (that is done when the world is
+    /// loaded: see [`crate::setup`]).
+    pub fn validate(&self) -> Result<(), InputError> {
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            return Err(InputError::field(
+                "name",
+                format!("must be non-empty letters, digits, '_' or '-', got {:?}", self.name),
+            ));
+        }
+        if self.runs == 0 {
+            return Err(InputError::field("runs", "must be at least 1"));
+        }
+        positive("duration_s", self.duration_s)?;
+        positive("physics_tick_s", self.physics_tick_s)?;
+        if self.physics_tick_s > 0.1 {
+            return Err(InputError::field(
+                "physics_tick_s",
+                format!("must be at most 0.1 s for stable contacts, got {}", self.physics_tick_s),
+            ));
+        }
+        positive("log_period_s", self.log_period_s)?;
+        if self.robots.is_empty() {
+            return Err(InputError::field("robots", "must list at least one robot"));
+        }
+        for (i, r) in self.robots.iter().enumerate() {
+            let f = |s: &str| format!("robots[{i}].{s}");
+            if r.name.is_empty() {
+                return Err(InputError::field(f("name"), "must not be empty"));
+            }
+            if self.robots[..i].iter().any(|o| o.name == r.name) {
+                return Err(InputError::field(f("name"), format!("robot name {:?} is used twice", r.name)));
+            }
+            r.body.validate().map_err(|e| InputError::field(f(&format!("body.{}", e.field)), e.message))?;
+            r.drive.validate().map_err(|e| InputError::field(f(&format!("drive.{}", e.field)), e.message))?;
+            if r.drive.starts_on_path() {
+                if !matches!(self.world, WorldSource::Ewap(_)) {
+                    return Err(InputError::field(
+                        f("drive"),
+                        "Replay needs a recorded dataset: set `world: Ewap(\"<dataset dir>\")`",
+                    ));
+                }
+            } else if r.start.is_none() {
+                return Err(InputError::field(
+                    f("start"),
+                    "is required for this drive (only Replay drives start on their recorded path)",
+                ));
+            }
+            if let Some(p) = &r.start
+                && !p.is_finite()
+            {
+                return Err(InputError::field(f("start"), "must be finite"));
+            }
+            if r.estimators.is_empty() {
+                return Err(InputError::field(f("estimators"), "must list at least one estimator"));
+            }
+            for (k, e) in r.estimators.iter().enumerate() {
+                e.validate()
+                    .map_err(|err| InputError::field(f(&format!("estimators[{k}].{}", err.field)), err.message))?;
+                if r.estimators[..k].iter().any(|o| o.label() == e.label()) {
+                    return Err(InputError::field(
+                        f(&format!("estimators[{k}]")),
+                        format!("estimator '{}' is listed twice", e.label()),
+                    ));
+                }
+            }
+            non_negative(&f("initial_sigma.x_m"), r.initial_sigma.x_m)?;
+            non_negative(&f("initial_sigma.y_m"), r.initial_sigma.y_m)?;
+            non_negative(&f("initial_sigma.theta_rad"), r.initial_sigma.theta_rad)?;
+            if let Some(hz) = r.odometry_rate_hz {
+                positive(&f("odometry_rate_hz"), hz)?;
+            }
+            positive(&f("control_rate_hz"), r.control_rate_hz)?;
+        }
+        match &self.study {
+            Study::Consistency(p) => {
+                positive("study.lambda_m", p.lambda_m)?;
+                if !(p.nees_confidence > 0.0 && p.nees_confidence < 1.0) {
+                    return Err(InputError::field(
+                        "study.nees_confidence",
+                        format!("must be in (0, 1), got {}", p.nees_confidence),
+                    ));
+                }
+            }
+        }
+        if let Some(r) = self.quick.runs
+            && r == 0
+        {
+            return Err(InputError::field("quick.runs", "must be at least 1"));
+        }
+        if let Some(d) = self.quick.duration_s {
+            positive("quick.duration_s", d)?;
+        }
+        Ok(())
+    }
+
+    /// The experiment as `--quick` runs it.
+    pub fn quick(&self) -> Experiment {
+        let mut e = self.clone();
+        e.runs = self.quick.runs.unwrap_or(self.runs.min(3));
+        e.duration_s = self.quick.duration_s.unwrap_or(self.duration_s.min(10.0));
+        e
+    }
+}

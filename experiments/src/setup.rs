@@ -1,0 +1,166 @@
+//! Turning a validated experiment into engine configurations: world, datasets, robots.
+
+use crate::error::InputError;
+use crate::schema::{Experiment, LoadedExperiment, WorldSource};
+use locus_engine::{RobotConfig, SimConfig, Simulation};
+use locus_robots::kinematics::Body;
+use locus_worlds::paths::RecordedPath;
+use locus_worlds::{Pose, World};
+use nalgebra::Matrix3;
+use std::sync::Arc;
+
+/// An experiment ready to run: the world is loaded and every robot's drive is built.
+#[derive(Clone)]
+pub struct Prepared {
+    /// The experiment as it will run (after `--quick` overrides).
+    pub experiment: Experiment,
+    /// The file it came from.
+    pub loaded: LoadedExperiment,
+    /// True in `--quick` mode.
+    pub quick: bool,
+    /// The world, shared by every run.
+    pub world: Arc<World>,
+    /// Recorded paths of the world's dataset (EWAP worlds only).
+    pub recorded: Vec<RecordedPath>,
+    robots: Vec<RobotConfig>,
+}
+
+fn secs_to_ns(field: &str, s: f64) -> Result<u64, InputError> {
+    locus_engine::SimTime::from_secs_f64(s)
+        .map(|t| t.as_nanos())
+        .filter(|ns| *ns > 0)
+        .ok_or_else(|| InputError::field(field, format!("must be a positive duration of at least 1 ns, got {s} s")))
+}
+
+impl Prepared {
+    /// Loads the world and builds the robots. Errors are located in the experiment source.
+    pub fn new(loaded: &LoadedExperiment, quick: bool) -> Result<Self, InputError> {
+        Self::build(loaded, quick).map_err(|e| loaded.locate(e))
+    }
+
+    fn build(loaded: &LoadedExperiment, quick: bool) -> Result<Self, InputError> {
+        let experiment = if quick { loaded.experiment.quick() } else { loaded.experiment.clone() };
+        let (world, recorded) = match &experiment.world {
+            WorldSource::Builtin(name) => {
+                (World::builtin(name).map_err(|e| InputError::field("world", e.to_string()))?, Vec::new())
+            }
+            WorldSource::File(p) => {
+                let path = loaded.resolve(p);
+                (World::from_file(&path).map_err(|e| InputError::field("world", e.to_string()))?, Vec::new())
+            }
+            WorldSource::Ewap(dir) => {
+                let path = loaded.resolve(dir);
+                let ds = locus_worlds::ewap::load(&path).map_err(|e| {
+                    InputError::field(
+                        "world",
+                        format!("{e} (the EWAP dataset is not shipped with locus; see the README for where to get it)"),
+                    )
+                })?;
+                (ds.world, ds.paths)
+            }
+        };
+        let world = Arc::new(world);
+        let mut robots = Vec::with_capacity(experiment.robots.len());
+        for (i, r) in experiment.robots.iter().enumerate() {
+            let f = |s: &str| format!("robots[{i}].{s}");
+            let drive_for = |start: &Pose| {
+                r.drive.build(start, &recorded).map_err(|e| InputError::field(f("drive"), e.to_string()))
+            };
+            let (start, drive) = if r.drive.starts_on_path() {
+                let drive = drive_for(&Pose::default())?;
+                (r.start.unwrap_or_else(|| drive.start_pose()), drive)
+            } else {
+                // Validation guarantees a start for every other drive.
+                let start = r.start.ok_or_else(|| InputError::field(f("start"), "is required"))?;
+                (start, drive_for(&start)?)
+            };
+            let radius = r.body.radius_m();
+            if !world.is_free(start.position(), radius) {
+                return Err(InputError::field(
+                    f("start"),
+                    format!(
+                        "robot '{}' starts at ({}, {}) m where its {radius:.2} m body overlaps a wall, an obstacle or the world bounds of '{}'",
+                        r.name,
+                        start.x_m,
+                        start.y_m,
+                        world.name()
+                    ),
+                ));
+            }
+            let odometry_hz = match (&r.odometry_rate_hz, &r.body) {
+                (Some(hz), _) => *hz,
+                (None, Body::FriWalk(fw)) => 1.0 / fw.odometry_period_s,
+                (None, Body::Unicycle(_)) => 100.0,
+            };
+            let s = r.initial_sigma;
+            robots.push(RobotConfig {
+                name: r.name.clone(),
+                body: r.body.clone(),
+                start,
+                drive,
+                estimators: r.estimators.clone(),
+                initial_covariance: Matrix3::from_diagonal(&nalgebra::Vector3::new(
+                    s.x_m * s.x_m,
+                    s.y_m * s.y_m,
+                    s.theta_rad * s.theta_rad,
+                )),
+                odometry_period_ns: secs_to_ns(&f("odometry_rate_hz"), 1.0 / odometry_hz)?,
+                control_period_ns: secs_to_ns(&f("control_rate_hz"), 1.0 / r.control_rate_hz)?,
+                noise_entity: i as u64,
+            });
+        }
+        for (i, a) in robots.iter().enumerate() {
+            for b in &robots[..i] {
+                let d = ((a.start.x_m - b.start.x_m).powi(2) + (a.start.y_m - b.start.y_m).powi(2)).sqrt();
+                if d < a.body.radius_m() + b.body.radius_m() {
+                    return Err(InputError::field(
+                        format!("robots[{i}].start"),
+                        format!("robot '{}' starts overlapping robot '{}'", a.name, b.name),
+                    ));
+                }
+            }
+        }
+        secs_to_ns("duration_s", experiment.duration_s)?;
+        secs_to_ns("physics_tick_s", experiment.physics_tick_s)?;
+        secs_to_ns("log_period_s", experiment.log_period_s)?;
+        Ok(Self { experiment, loaded: loaded.clone(), quick, world, recorded, robots })
+    }
+
+    /// The engine configuration of Monte Carlo run `run`.
+    pub fn sim_config(&self, run: usize, threads: usize) -> SimConfig {
+        let e = &self.experiment;
+        // Conversions were checked in `build`.
+        let ns = |s: f64| locus_engine::SimTime::from_secs_f64(s).map(|t| t.as_nanos()).unwrap_or(1);
+        SimConfig {
+            seed: e.seed,
+            run: run as u64,
+            physics_tick_ns: ns(e.physics_tick_s),
+            log_period_ns: ns(e.log_period_s),
+            duration_ns: ns(e.duration_s),
+            stop_when_drives_finish: false,
+            threads,
+        }
+    }
+
+    /// The robots as the engine takes them.
+    pub fn robot_configs(&self) -> &[RobotConfig] {
+        &self.robots
+    }
+
+    /// A fresh simulation of run `run`.
+    pub fn simulation(&self, run: usize, threads: usize) -> Result<Simulation, locus_engine::EngineError> {
+        Simulation::new(self.world.clone(), self.robots.clone(), self.sim_config(run, threads))
+    }
+
+    /// Log sample times of a run, s (the metric time axis).
+    pub fn sample_times_s(&self) -> Vec<f64> {
+        let cfg = self.sim_config(0, 1);
+        let n = cfg.duration_ns / cfg.log_period_ns;
+        (0..=n).map(|k| (k * cfg.log_period_ns) as f64 * 1e-9).collect()
+    }
+
+    /// The true start pose of robot `i`.
+    pub fn start(&self, i: usize) -> Pose {
+        self.robots[i].start
+    }
+}

@@ -1,0 +1,11 @@
+//! The experiments shipped with locus (`experiments/*.ron`), embedded in the binary so
+//! `locus list` and `locus run <name>` work from anywhere.
+
+/// `(file name, RON source)` of every shipped experiment.
+pub const SHIPPED: &[(&str, &str)] = &[("quickstart.ron", include_str!("../quickstart.ron"))];
+
+/// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).
+pub fn find(name: &str) -> Option<(&'static str, &'static str)> {
+    let want = name.strip_suffix(".ron").unwrap_or(name);
+    SHIPPED.iter().copied().find(|(file, _)| file.strip_suffix(".ron") == Some(want))
+}

@@ -1,0 +1,377 @@
+//! The `consistency` study (odometry only): do the filters' predicted covariances match the
+//! real error?
+//!
+//! For every robot, estimator and log sample it records the position error, the normalised
+//! estimation error squared (NEES) of the full pose and of the position, and the predicted
+//! probability `Pr[||e_xy|| < lambda]` (thesis (6.13)). Over the runs it reports, per robot
+//! and time: RMSE, mean NEES against its two-sided chi-square bounds (Bar-Shalom's
+//! consistency test: `runs * mean NEES ~ chi2(3 runs)`), the fraction of samples inside the
+//! 95 % ellipse (0.95 when consistent), and the empirical `Pr[||e|| < lambda]` against the
+//! predicted one.
+
+use super::{Report, Study};
+use crate::error::{Error, Result};
+use crate::output::{Csv, fmt_f64};
+use crate::plot;
+use crate::schema::ConsistencyParams;
+use crate::setup::Prepared;
+use locus_engine::{RobotInfo, RobotSample, SimTime, Sink, Tee};
+use locus_robots::metrics;
+use locus_worlds::World;
+use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+/// The 2-dof chi-square quantile at 0.95: the 95 % ellipse is `e^T P^-1 e < 5.991`.
+const CHI2_2DOF_95: f64 = 5.991_464_547_107_979;
+
+/// The study with its parameters.
+pub struct Consistency {
+    /// Parameters from the experiment.
+    pub params: ConsistencyParams,
+}
+
+/// One estimator's samples over a run.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Track {
+    /// Squared position error, m^2.
+    pub sq_err_xy: Vec<f64>,
+    /// NEES of `[x, y, theta]`.
+    pub nees: Vec<f64>,
+    /// NEES of `[x, y]`.
+    pub nees_xy: Vec<f64>,
+    /// Predicted `Pr[||e_xy|| < lambda]`.
+    pub prob_pred: Vec<f64>,
+    /// Predicted RMS position error `sqrt(trace P_xy)`, m.
+    pub sigma_xy: Vec<f64>,
+}
+
+/// The record of one run: `tracks[robot][estimator]`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct RunRecord {
+    /// Per robot, per estimator.
+    pub tracks: Vec<Vec<Track>>,
+    /// Contacts per robot.
+    pub contacts: Vec<u64>,
+    /// Simulated end time, s.
+    pub end_time_s: f64,
+}
+
+struct Collector {
+    lambda_m: f64,
+    tracks: Vec<Vec<Track>>,
+    failure: Option<String>,
+}
+
+impl Sink for Collector {
+    fn begin_run(&mut self, _run: usize, _world: &World, robots: &[RobotInfo]) {
+        self.tracks = robots.iter().map(|r| vec![Track::default(); r.estimators.len()]).collect();
+    }
+
+    fn sample(&mut self, t: SimTime, s: &RobotSample<'_>) {
+        for (k, est) in s.estimates.iter().enumerate() {
+            let e = metrics::pose_error(&est.pose, &s.true_pose);
+            let p = est.covariance;
+            let pxy: Matrix2<f64> = p.fixed_view::<2, 2>(0, 0).into_owned();
+            let exy = Vector2::new(e[0], e[1]);
+            let (Some(nees), Some(nees_xy)) =
+                (metrics::nees(&e, &p), pxy.try_inverse().map(|inv| (exy.transpose() * inv * exy)[0]))
+            else {
+                self.failure.get_or_insert_with(|| {
+                    format!("covariance of robot {} estimator {k} is singular at t = {t}", s.robot)
+                });
+                continue;
+            };
+            let tr = &mut self.tracks[s.robot][k];
+            tr.sq_err_xy.push(exy.norm_squared());
+            tr.nees.push(nees);
+            tr.nees_xy.push(nees_xy);
+            tr.prob_pred.push(metrics::prob_within_radius(&pxy, self.lambda_m));
+            tr.sigma_xy.push(pxy.trace().max(0.0).sqrt());
+        }
+    }
+}
+
+impl Study for Consistency {
+    type Run = RunRecord;
+
+    fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
+        let mut sim = prepared.simulation(run, threads).map_err(|e| Error::Run(e.to_string()))?;
+        let mut collector = Collector { lambda_m: self.params.lambda_m, tracks: Vec::new(), failure: None };
+        let report = {
+            let mut tee = Tee::new(vec![&mut collector, extra]);
+            sim.run(run, &mut tee).map_err(|e| Error::Run(format!("run {run}: {e}")))?
+        };
+        if let Some(f) = collector.failure {
+            return Err(Error::Run(format!("run {run}: {f}")));
+        }
+        Ok(RunRecord { tracks: collector.tracks, contacts: report.contacts, end_time_s: report.end_time.as_secs_f64() })
+    }
+
+    fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {
+        let exp = &prepared.experiment;
+        let n_runs = runs.len();
+        let infos: Vec<(String, Vec<String>)> =
+            exp.robots.iter().map(|r| (r.name.clone(), r.estimators.iter().map(|e| e.label()).collect())).collect();
+        let labels: Vec<String> = {
+            let mut l: Vec<String> = Vec::new();
+            for (_, ests) in &infos {
+                for e in ests {
+                    if !l.contains(e) {
+                        l.push(e.clone());
+                    }
+                }
+            }
+            l
+        };
+        let times = prepared.sample_times_s();
+        let (lo, hi) = metrics::mean_nees_bounds(3, n_runs, self.params.nees_confidence);
+        let lambda2 = self.params.lambda_m * self.params.lambda_m;
+
+        // Per (robot, estimator): time series over runs.
+        let mut per_robot = Vec::new();
+        let mut per_label: Vec<Agg> = labels.iter().map(|_| Agg::default()).collect();
+        let mut series_for_plots: Vec<(String, String, TimeSeries)> = Vec::new();
+        for (ri, (rname, ests)) in infos.iter().enumerate() {
+            let mut est_json = serde_json::Map::new();
+            for (ki, label) in ests.iter().enumerate() {
+                let tracks: Vec<&Track> = runs.iter().map(|r| &r.tracks[ri][ki]).collect();
+                let n_samples = tracks.iter().map(|t| t.nees.len()).min().unwrap_or(0);
+                let ts = TimeSeries::from_tracks(&tracks, n_samples, lambda2);
+                let inside = ts.mean_nees.iter().filter(|v| **v >= lo && **v <= hi).count();
+                let agg = Agg::from_tracks(&tracks, n_samples, lambda2);
+                let li = labels.iter().position(|l| l == label).unwrap_or(0);
+                per_label[li].add(&agg);
+                est_json.insert(
+                    label.clone(),
+                    json!({
+                        "rmse_m": agg.rmse(),
+                        "final_rmse_m": ts.rmse.last().copied().unwrap_or(f64::NAN),
+                        "mean_nees": agg.mean_nees(),
+                        "nees_time_fraction_in_bounds": if n_samples > 0 { inside as f64 / n_samples as f64 } else { f64::NAN },
+                        "fraction_in_ellipse95": agg.in95_fraction(),
+                        "empirical_prob_within_lambda": agg.emp_prob(),
+                        "predicted_prob_within_lambda": agg.pred_prob(),
+                        "max_abs_prob_gap": ts.max_prob_gap(),
+                    }),
+                );
+                series_for_plots.push((rname.clone(), label.clone(), ts));
+            }
+            per_robot.push(json!({ "robot": rname, "estimators": est_json }));
+        }
+        let mut overall = serde_json::Map::new();
+        for (label, agg) in labels.iter().zip(&per_label) {
+            let mean_nees = agg.mean_nees();
+            overall.insert(
+                label.clone(),
+                json!({
+                    "rmse_m": agg.rmse(),
+                    "mean_nees": mean_nees,
+                    "mean_nees_within_bounds": mean_nees >= lo && mean_nees <= hi,
+                    "fraction_in_ellipse95": agg.in95_fraction(),
+                    "empirical_prob_within_lambda": agg.emp_prob(),
+                    "predicted_prob_within_lambda": agg.pred_prob(),
+                }),
+            );
+        }
+        let metrics_json = json!({
+            "lambda_m": self.params.lambda_m,
+            "samples_per_run": times.len(),
+            "sample_period_s": exp.log_period_s,
+            "nees_bounds": { "dof": 3, "confidence": self.params.nees_confidence, "runs": n_runs, "lower": lo, "upper": hi },
+            "estimators": overall,
+            "robots": per_robot,
+            "contacts": runs.iter().map(|r| r.contacts.iter().sum::<u64>()).sum::<u64>(),
+        });
+
+        // runs.csv: one row per run, per-estimator figures averaged over the robots.
+        let mut header = vec!["run".to_string(), "end_time_s".to_string(), "contacts".to_string()];
+        for l in &labels {
+            for c in ["rmse_m", "final_error_m", "mean_nees", "fraction_in_ellipse95"] {
+                header.push(format!("{l}_{c}"));
+            }
+        }
+        let mut csv = Csv::new(&header);
+        let run_offset = 0;
+        for (i, r) in runs.iter().enumerate() {
+            let mut row =
+                vec![(run_offset + i).to_string(), fmt_f64(r.end_time_s), r.contacts.iter().sum::<u64>().to_string()];
+            for l in &labels {
+                let mut agg = Agg::default();
+                let mut finals = Vec::new();
+                for (ri, (_, ests)) in infos.iter().enumerate() {
+                    if let Some(ki) = ests.iter().position(|e| e == l) {
+                        let t = &r.tracks[ri][ki];
+                        agg.add(&Agg::from_tracks(&[t], t.nees.len(), lambda2));
+                        if let Some(v) = t.sq_err_xy.last() {
+                            finals.push(v.sqrt());
+                        }
+                    }
+                }
+                let final_mean =
+                    if finals.is_empty() { f64::NAN } else { finals.iter().sum::<f64>() / finals.len() as f64 };
+                row.extend([
+                    fmt_f64(agg.rmse()),
+                    fmt_f64(final_mean),
+                    fmt_f64(agg.mean_nees()),
+                    fmt_f64(agg.in95_fraction()),
+                ]);
+            }
+            csv.row(&row);
+        }
+
+        let plots = self.plots(&times, &series_for_plots, lo, hi)?;
+        Ok(Report { metrics: metrics_json, runs_csv: csv, plots })
+    }
+}
+
+/// Pooled sums over runs and samples.
+#[derive(Clone, Copy, Debug, Default)]
+struct Agg {
+    n: usize,
+    sq_err: f64,
+    nees: f64,
+    in95: usize,
+    in_lambda: usize,
+    prob_pred: f64,
+}
+
+impl Agg {
+    fn from_tracks(tracks: &[&Track], n_samples: usize, lambda2: f64) -> Self {
+        let mut a = Agg::default();
+        for t in tracks {
+            for k in 0..n_samples {
+                a.n += 1;
+                a.sq_err += t.sq_err_xy[k];
+                a.nees += t.nees[k];
+                a.in95 += usize::from(t.nees_xy[k] < CHI2_2DOF_95);
+                a.in_lambda += usize::from(t.sq_err_xy[k] < lambda2);
+                a.prob_pred += t.prob_pred[k];
+            }
+        }
+        a
+    }
+    fn add(&mut self, o: &Agg) {
+        self.n += o.n;
+        self.sq_err += o.sq_err;
+        self.nees += o.nees;
+        self.in95 += o.in95;
+        self.in_lambda += o.in_lambda;
+        self.prob_pred += o.prob_pred;
+    }
+    fn div(&self, v: f64) -> f64 {
+        if self.n == 0 { f64::NAN } else { v / self.n as f64 }
+    }
+    fn rmse(&self) -> f64 {
+        self.div(self.sq_err).sqrt()
+    }
+    fn mean_nees(&self) -> f64 {
+        self.div(self.nees)
+    }
+    fn in95_fraction(&self) -> f64 {
+        self.div(self.in95 as f64)
+    }
+    fn emp_prob(&self) -> f64 {
+        self.div(self.in_lambda as f64)
+    }
+    fn pred_prob(&self) -> f64 {
+        self.div(self.prob_pred)
+    }
+}
+
+/// Statistics across runs at every sample.
+struct TimeSeries {
+    rmse: Vec<f64>,
+    sigma: Vec<f64>,
+    mean_nees: Vec<f64>,
+    emp_prob: Vec<f64>,
+    pred_prob: Vec<f64>,
+}
+
+impl TimeSeries {
+    fn from_tracks(tracks: &[&Track], n_samples: usize, lambda2: f64) -> Self {
+        let m = tracks.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&Track, usize) -> f64| -> Vec<f64> {
+            (0..n_samples).map(|k| tracks.iter().map(|t| f(t, k)).sum::<f64>() / m).collect()
+        };
+        TimeSeries {
+            rmse: mean(&|t, k| t.sq_err_xy[k]).into_iter().map(f64::sqrt).collect(),
+            sigma: mean(&|t, k| t.sigma_xy[k] * t.sigma_xy[k]).into_iter().map(f64::sqrt).collect(),
+            mean_nees: mean(&|t, k| t.nees[k]),
+            emp_prob: mean(&|t, k| f64::from(u8::from(t.sq_err_xy[k] < lambda2))),
+            pred_prob: mean(&|t, k| t.prob_pred[k]),
+        }
+    }
+
+    fn max_prob_gap(&self) -> f64 {
+        self.emp_prob.iter().zip(&self.pred_prob).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
+    }
+}
+
+impl Consistency {
+    /// Error against predicted sigma, mean NEES against its bounds, and empirical against
+    /// predicted `Pr[||e|| < lambda]`, one figure per robot (curves for each estimator).
+    fn plots(
+        &self,
+        times: &[f64],
+        series: &[(String, String, TimeSeries)],
+        lo: f64,
+        hi: f64,
+    ) -> Result<Vec<(String, String)>> {
+        use plot::{Band, HLine, LinePlot, Series, render_line};
+        let xy = |v: &[f64]| -> Vec<(f64, f64)> { times.iter().copied().zip(v.iter().copied()).collect() };
+        let mut robots: Vec<&str> = Vec::new();
+        for (r, _, _) in series {
+            if !robots.contains(&r.as_str()) {
+                robots.push(r);
+            }
+        }
+        let mut out = Vec::new();
+        for robot in robots {
+            let mine: Vec<&(String, String, TimeSeries)> = series.iter().filter(|(r, _, _)| r == robot).collect();
+            let mut err = LinePlot {
+                title: format!("{robot}: position RMSE over runs and predicted sigma"),
+                x_label: "time [s]".into(),
+                y_label: "position error [m]".into(),
+                ..Default::default()
+            };
+            let mut nees = LinePlot {
+                title: format!(
+                    "{robot}: mean NEES over runs ({}% chi-square bounds)",
+                    fmt_pct(self.params.nees_confidence)
+                ),
+                x_label: "time [s]".into(),
+                y_label: "mean NEES (3 dof)".into(),
+                bands: vec![Band { label: "consistent".into(), points: times.iter().map(|t| (*t, lo, hi)).collect() }],
+                hlines: vec![HLine { y: 3.0, label: "expected (3)".into() }],
+                ..Default::default()
+            };
+            let mut prob = LinePlot {
+                title: format!(
+                    "{robot}: Pr[||e|| < {} m], empirical vs predicted (6.13)",
+                    fmt_f64(self.params.lambda_m)
+                ),
+                x_label: "time [s]".into(),
+                y_label: "probability".into(),
+                y_range: Some((0.0, 1.02)),
+                ..Default::default()
+            };
+            for (_, label, ts) in mine {
+                err.series.push(Series::line(format!("{label} RMSE"), xy(&ts.rmse)));
+                err.series.push(Series::line(format!("{label} predicted sigma"), xy(&ts.sigma)));
+                nees.series.push(Series::line(label.clone(), xy(&ts.mean_nees)));
+                prob.series.push(Series::step(format!("{label} empirical"), xy(&ts.emp_prob)));
+                prob.series.push(Series::line(format!("{label} predicted"), xy(&ts.pred_prob)));
+            }
+            for (name, p) in [("error", err), ("nees", nees), ("prob_within_lambda", prob)] {
+                let svg = render_line(&p).map_err(|e| Error::Run(format!("plot {robot}_{name}: {e}")))?;
+                out.push((format!("{robot}_{name}.svg"), svg));
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn fmt_pct(p: f64) -> String {
+    fmt_f64((p * 1000.0).round() / 10.0)
+}
