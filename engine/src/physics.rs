@@ -5,7 +5,7 @@
 //! integrates and resolves contacts. Walls and other robots therefore really stop a robot,
 //! and the ground truth of every study is the rapier body pose.
 //!
-//! Without contacts the commanded motion is integrated exactly: the linear velocity points
+//! Without contacts the commanded motion is integrated exactly (to ~1e-9 m per tick): the linear velocity points
 //! along the mid-step heading `theta + omega dt / 2` with the chord factor
 //! `sinc(omega dt / 2)`, so after one tick the body lies exactly on the unicycle arc. The
 //! odometry model (an exact arc per sample) and the ground truth then agree up to rounding,

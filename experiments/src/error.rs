@@ -56,7 +56,7 @@ impl std::error::Error for InputError {}
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// The input is wrong (exit code 2).
-    #[error("{0}")]
+    #[error(transparent)]
     Input(#[from] InputError),
     /// Something failed while running (exit code 1).
     #[error("{0}")]

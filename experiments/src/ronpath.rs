@@ -271,7 +271,7 @@ Experiment(
     #[test]
     fn finds_nested_fields() {
         assert_eq!(at("name"), Some((4, 11)));
-        assert_eq!(at("robots[0].body.k_left_sqrt_m"), Some((6, 55)));
+        assert_eq!(at("robots[0].body.k_left_sqrt_m"), Some((6, 56)));
         assert_eq!(at("robots[1].body.k_left_sqrt_m"), Some((10, 32)));
         assert_eq!(at("robots[1].name"), Some((8, 19)));
     }

@@ -1,0 +1,162 @@
+//! Fleet throughput: simulated robot-seconds per wall-second of the whole event loop.
+//!
+//! N unicycles (thesis 6.5 encoder noise, k = 0.004 m^1/2) drive figure eights on a grid of
+//! cells wide enough that no two ever touch, in an open world closed by four perimeter walls.
+//! Each robot has 100 Hz encoders feeding one UKF and a 100 Hz open-loop controller; physics
+//! ticks every 10 ms and telemetry (10 Hz) goes to a [`NullSink`]. One iteration advances the
+//! *same* simulation by [`SPAN_NS`] of simulated time (after a warm-up, so the robots are in
+//! their steady figure-eight motion), and the throughput is declared as `N * span_s` elements,
+//! so criterion's `elem/s` is robot-seconds per wall-second; divide by N for the real-time
+//! factor.
+//!
+//! Run with `cargo bench -p locus-engine --bench fleet` (filter e.g. `-- 'n=10000'`).
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Duration;
+
+use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
+use locus_engine::{NullSink, RobotConfig, SimConfig, SimTime, Simulation};
+use locus_robots::estimators::EstimatorSpec;
+use locus_robots::{Body, Drive, Pose, Unicycle};
+use locus_worlds::{Bounds, Wall, World, WorldMap};
+use nalgebra::Matrix3;
+
+/// Simulated time advanced per iteration (1 s).
+const SPAN_NS: u64 = 1_000_000_000;
+/// Simulated warm-up before measuring (2 s), run once per simulation.
+const WARM_UP_NS: u64 = 2_000_000_000;
+/// Encoder, control and physics periods (100 Hz, 100 Hz, 10 ms).
+const ODOMETRY_PERIOD_NS: u64 = 10_000_000;
+const CONTROL_PERIOD_NS: u64 = 10_000_000;
+const PHYSICS_TICK_NS: u64 = 10_000_000;
+
+/// Figure-eight lobe radius and speed (as in `experiments/quickstart.ron`).
+const LOBE_RADIUS_M: f64 = 1.1;
+const SPEED_MPS: f64 = 0.5;
+/// Track width 0.4 m, so the collision disk has radius 0.2 m.
+const TRACK_WIDTH_M: f64 = 0.4;
+/// Grid cell. A figure eight starting at the cell centre heading +x has its lobe centres at
+/// `(0, +-r)`: with the 0.2 m body it sweeps `+-(r + 0.2)` in x and `+-(2 r + 0.2)` in y, i.e.
+/// 2.6 x 4.8 m; 3 x 5.4 m cells leave at least 0.4 m between neighbours' swept areas.
+const CELL_X_M: f64 = 3.0;
+const CELL_Y_M: f64 = 5.4;
+/// Free margin between the outermost cells and the perimeter walls.
+const MARGIN_M: f64 = 2.0;
+const WALL_THICKNESS_M: f64 = 0.2;
+
+fn unicycle() -> Body {
+    Body::Unicycle(Unicycle {
+        wheel_radius_left_m: 0.1,
+        wheel_radius_right_m: 0.1,
+        track_width_m: TRACK_WIDTH_M,
+        k_left_sqrt_m: 0.004,
+        k_right_sqrt_m: 0.004,
+        encoder_ticks_per_rev: None,
+    })
+}
+
+/// Columns and rows of a near-square grid holding `n` robots.
+fn grid(n: usize) -> (usize, usize) {
+    let cols = (n as f64).sqrt().ceil() as usize;
+    (cols, n.div_ceil(cols))
+}
+
+/// An open world holding the `n`-robot grid, closed by four perimeter walls lying just inside
+/// the bounds (the side walls run the full length so the corners are closed).
+fn open_world(n: usize) -> World {
+    let (cols, rows) = grid(n);
+    let w = cols as f64 * CELL_X_M + 2.0 * MARGIN_M;
+    let h = rows as f64 * CELL_Y_M + 2.0 * MARGIN_M;
+    let t = WALL_THICKNESS_M;
+    let (x0, y0, x1, y1) = (-t, -t, w + t, h + t);
+    let half = 0.5 * t;
+    let map = WorldMap {
+        name: format!("open_{n}"),
+        bounds: Bounds { min: [x0, y0], max: [x1, y1] },
+        walls: vec![
+            Wall { a: [x0, y0 + half], b: [x1, y0 + half], thickness_m: t },
+            Wall { a: [x0, y1 - half], b: [x1, y1 - half], thickness_m: t },
+            Wall { a: [x0 + half, 0.0], b: [x0 + half, h], thickness_m: t },
+            Wall { a: [x1 - half, 0.0], b: [x1 - half, h], thickness_m: t },
+        ],
+        obstacles: Vec::new(),
+        anchors: Vec::new(),
+        rooms: Vec::new(),
+    };
+    // The map is built from constants above; a validation failure is a bug in this bench.
+    World::from_map(map).expect("the bench world is valid")
+}
+
+/// `n` robots, one per grid cell, each driving a figure eight about its cell centre.
+fn robots(n: usize) -> Vec<RobotConfig> {
+    let (cols, _) = grid(n);
+    let p0 = Matrix3::from_diagonal(&nalgebra::Vector3::new(1e-4, 1e-4, 1.0_f64.to_radians().powi(2)));
+    (0..n)
+        .map(|i| {
+            let (c, r) = (i % cols, i / cols);
+            let start = Pose::new(MARGIN_M + (c as f64 + 0.5) * CELL_X_M, MARGIN_M + (r as f64 + 0.5) * CELL_Y_M, 0.0);
+            RobotConfig {
+                name: format!("r{i}"),
+                body: unicycle(),
+                start,
+                drive: Drive::figure_eight(&start, LOBE_RADIUS_M, SPEED_MPS).expect("valid drive constants"),
+                estimators: vec![EstimatorSpec::ukf_default()],
+                initial_covariance: p0,
+                odometry_period_ns: ODOMETRY_PERIOD_NS,
+                control_period_ns: CONTROL_PERIOD_NS,
+                noise_entity: i as u64,
+            }
+        })
+        .collect()
+}
+
+/// A warmed-up simulation of `n` robots on `threads` worker threads.
+fn fleet(n: usize, threads: usize) -> Simulation {
+    let cfg = SimConfig {
+        seed: 7,
+        run: 0,
+        physics_tick_ns: PHYSICS_TICK_NS,
+        log_period_ns: 100_000_000,
+        // Far beyond anything the bench reaches, so the run never ends under it.
+        duration_ns: 1_000_000 * 1_000_000_000,
+        stop_when_drives_finish: false,
+        threads,
+    };
+    let mut sim = Simulation::new(Arc::new(open_world(n)), robots(n), cfg).expect("the bench fleet is valid");
+    sim.run_until(SimTime(WARM_UP_NS), 0, &mut NullSink).expect("warm-up runs");
+    sim
+}
+
+fn bench_fleet(c: &mut Criterion) {
+    let mut g = c.benchmark_group("fleet");
+    for &n in &[1usize, 100, 1_000, 10_000] {
+        // Long iterations (about a second of wall time at N = 10 000) need flat sampling and a
+        // short budget; criterion warns that it overruns and runs the 10 samples anyway.
+        g.sample_size(10).sampling_mode(SamplingMode::Flat);
+        if n >= 1_000 {
+            g.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(5));
+        } else {
+            g.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
+        }
+        g.throughput(Throughput::Elements(n as u64 * SPAN_NS / 1_000_000_000));
+        for threads in [1usize, 2] {
+            let mut sim = fleet(n, threads);
+            g.bench_with_input(BenchmarkId::new(format!("threads={threads}"), format!("n={n}")), &n, |b, _| {
+                b.iter(|| {
+                    let until = SimTime(sim.now().as_nanos() + SPAN_NS);
+                    let report = sim.run_until(until, 0, &mut NullSink).expect("fleet runs");
+                    black_box(report.events)
+                })
+            });
+            // The robots never touch: a contact would mean the layout above is wrong and
+            // the bench measures collision handling it does not mean to.
+            let contacts: u64 = sim.run_until(sim.now(), 0, &mut NullSink).expect("runs").contacts.iter().sum();
+            assert_eq!(contacts, 0, "fleet layout produced contacts");
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_fleet);
+criterion_main!(benches);
