@@ -18,6 +18,6 @@ pub mod sim;
 pub mod telemetry;
 pub mod time;
 
-pub use sim::{EngineError, RobotConfig, RunReport, SimConfig, Simulation};
+pub use sim::{EngineError, RobotConfig, RunReport, SimConfig, Simulation, SimulationBuilder};
 pub use telemetry::{EstimateSample, NullSink, RobotInfo, RobotSample, SimEvent, Sink, Tee};
 pub use time::SimTime;

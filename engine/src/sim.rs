@@ -33,9 +33,99 @@ pub struct RobotConfig {
     pub odometry_period_ns: u64,
     /// Period of the drive controller, ns.
     pub control_period_ns: u64,
-    /// Entity id of its random streams. Robots that should see the same noise (two policies
-    /// compared on one path) share it; by default it is the robot index.
-    pub noise_entity: u64,
+    /// Entity id of its random streams; `None` means the robot's index. Robots that should
+    /// see the same noise (two policies compared on one path) share an id.
+    pub noise_entity: Option<u64>,
+}
+
+impl RobotConfig {
+    /// A robot with the defaults of the shipped experiments: one UKF, encoders and controller
+    /// at 100 Hz, an initial estimate error of 1 cm and 0.01 rad (1 sigma), and noise streams of its own.
+    pub fn new(name: impl Into<String>, body: Body, start: Pose, drive: Drive) -> Self {
+        Self {
+            name: name.into(),
+            body,
+            start,
+            drive,
+            estimators: vec![EstimatorSpec::ukf_default()],
+            initial_covariance: Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, 1e-4)),
+            odometry_period_ns: 10_000_000,
+            control_period_ns: 10_000_000,
+            noise_entity: None,
+        }
+    }
+}
+
+/// Builds a [`Simulation`] step by step:
+///
+/// ```no_run
+/// # use locus_engine::{RobotConfig, Simulation, NullSink};
+/// # fn demo(world: std::sync::Arc<locus_worlds::World>, r: RobotConfig) -> Result<(), locus_engine::EngineError> {
+/// let mut sim = Simulation::builder(world).seed(7).duration_s(30.0).robot(r).build()?;
+/// let report = sim.run(0, &mut NullSink)?;
+/// # Ok(()) }
+/// ```
+pub struct SimulationBuilder {
+    world: Arc<World>,
+    robots: Vec<RobotConfig>,
+    cfg: SimConfig,
+    duration_error: Option<f64>,
+}
+
+impl SimulationBuilder {
+    /// Adds a robot.
+    pub fn robot(mut self, robot: RobotConfig) -> Self {
+        self.robots.push(robot);
+        self
+    }
+    /// The experiment seed.
+    pub fn seed(mut self, seed: u64) -> Self {
+        self.cfg.seed = seed;
+        self
+    }
+    /// The Monte Carlo run index.
+    pub fn run_index(mut self, run: u64) -> Self {
+        self.cfg.run = run;
+        self
+    }
+    /// The simulated duration in seconds.
+    pub fn duration_s(mut self, s: f64) -> Self {
+        match SimTime::from_secs_f64(s) {
+            Some(t) => self.cfg.duration_ns = t.as_nanos(),
+            None => self.duration_error = Some(s),
+        }
+        self
+    }
+    /// The physics tick in nanoseconds.
+    pub fn physics_tick_ns(mut self, ns: u64) -> Self {
+        self.cfg.physics_tick_ns = ns;
+        self
+    }
+    /// The telemetry sample period in nanoseconds.
+    pub fn log_period_ns(mut self, ns: u64) -> Self {
+        self.cfg.log_period_ns = ns;
+        self
+    }
+    /// Worker threads for per-robot work within the run.
+    pub fn threads(mut self, threads: usize) -> Self {
+        self.cfg.threads = threads;
+        self
+    }
+    /// End the run as soon as every drive has finished.
+    pub fn stop_when_drives_finish(mut self, yes: bool) -> Self {
+        self.cfg.stop_when_drives_finish = yes;
+        self
+    }
+    /// Checks everything and builds the simulation.
+    pub fn build(self) -> Result<Simulation, EngineError> {
+        if let Some(s) = self.duration_error {
+            return Err(EngineError::Config {
+                field: "duration".into(),
+                message: format!("must be a finite number of seconds >= 0, got {s}"),
+            });
+        }
+        Simulation::new(self.world, self.robots, self.cfg)
+    }
 }
 
 /// Run-wide settings.
@@ -202,6 +292,11 @@ fn sample_gaussian3(p: &Matrix3<f64>, rng: &mut ChaCha8Rng) -> Option<Vector3<f6
 }
 
 impl Simulation {
+    /// A builder with default settings (10 ms physics, 100 ms telemetry, 60 s).
+    pub fn builder(world: Arc<World>) -> SimulationBuilder {
+        SimulationBuilder { world, robots: Vec::new(), cfg: SimConfig::default(), duration_error: None }
+    }
+
     /// Builds a simulation of `robots` in `world`.
     pub fn new(world: Arc<World>, robots: Vec<RobotConfig>, cfg: SimConfig) -> Result<Self, EngineError> {
         check_period("physics_tick", cfg.physics_tick_ns)?;
@@ -235,7 +330,8 @@ impl Simulation {
                 }
             }
             physics.add_robot(&rc.start, radius_m);
-            let mut init_rng = stream_for(cfg.seed, cfg.run, rc.noise_entity, "initial_estimate");
+            let entity = rc.noise_entity.unwrap_or(index as u64);
+            let mut init_rng = stream_for(cfg.seed, cfg.run, entity, "initial_estimate");
             let err = sample_gaussian3(&rc.initial_covariance, &mut init_rng).ok_or_else(|| EngineError::Config {
                 field: format!("robots[{index}].initial_covariance"),
                 message: "must be symmetric positive semi-definite".into(),
@@ -269,7 +365,7 @@ impl Simulation {
                     .collect(),
                 estimators,
                 labels,
-                odometry_rng: stream_for(cfg.seed, cfg.run, rc.noise_entity, "odometry"),
+                odometry_rng: stream_for(cfg.seed, cfg.run, entity, "odometry"),
                 last_odometry_pose: rc.start,
                 last_odometry_time: SimTime::ZERO,
                 odometry_period_ns: rc.odometry_period_ns,

@@ -51,7 +51,7 @@ fn robot(name: &str, start: Pose, drive: Drive, k: f64) -> RobotConfig {
         initial_covariance: Matrix3::from_diagonal(&nalgebra::Vector3::new(1e-4, 1e-4, 1e-4)),
         odometry_period_ns: 10_000_000,
         control_period_ns: 10_000_000,
-        noise_entity: 0,
+        noise_entity: None,
     }
 }
 
@@ -59,9 +59,12 @@ fn cfg(duration_s: f64) -> SimConfig {
     SimConfig { duration_ns: (duration_s * 1e9) as u64, ..SimConfig::default() }
 }
 
+/// One estimator's pose and covariance (column-major).
+type Belief = (Pose, [f64; 9]);
+
 #[derive(Default)]
 struct Record {
-    samples: Vec<(SimTime, usize, Pose, Vec<(Pose, [f64; 9])>)>,
+    samples: Vec<(SimTime, usize, Pose, Vec<Belief>)>,
     contacts: Vec<(SimTime, usize, Option<usize>)>,
 }
 
@@ -159,7 +162,6 @@ fn run_fleet(threads: usize, n: usize) -> Record {
         let start = Pose::new(x, y, 0.3 * i as f64);
         let drive = Drive::circle(&start, 0.25, 0.05, i % 2 == 0).unwrap();
         let mut r = robot(&format!("r{i}"), start, drive, 0.004);
-        r.noise_entity = i as u64;
         robots.push(r);
     }
     let mut sim = Simulation::new(world, robots, SimConfig { threads, seed: 7, ..cfg(1.0) }).unwrap();
@@ -241,4 +243,25 @@ fn run_until_resumes_where_it_stopped() {
     assert!(parts.is_finished());
     assert_eq!(format!("{:?}", rec_whole.samples), format!("{:?}", rec_parts.samples));
     let _ = NullSink;
+}
+
+#[test]
+fn builder_gives_robots_independent_noise() {
+    let world = arena(None);
+    let a = Pose::new(-2.0, 0.0, 0.0);
+    let b = Pose::new(2.0, 3.0, 0.0);
+    let body = unicycle(0.004);
+    let mut sim = Simulation::builder(world)
+        .seed(3)
+        .duration_s(2.0)
+        .robot(RobotConfig::new("a", body.clone(), a, Drive::straight(&a, 0.5, None).unwrap()))
+        .robot(RobotConfig::new("b", body, b, Drive::straight(&b, 0.5, None).unwrap()))
+        .build()
+        .unwrap();
+    sim.run(0, &mut NullSink).unwrap();
+    // Same motion, same start offset in x: with independent encoder noise the estimate errors differ.
+    let ea = sim.estimates(0)[0].pose.x_m - sim.true_pose(0).x_m;
+    let eb = sim.estimates(1)[0].pose.x_m - sim.true_pose(1).x_m;
+    assert_ne!(ea, eb);
+    assert!(Simulation::builder(arena(None)).duration_s(f64::NAN).build().is_err());
 }

@@ -197,7 +197,8 @@ fn compute<S: Study>(
     let run0_here = range.contains(&0);
     let run0_sink = opts.run0_sink.take();
     std::thread::scope(|s| {
-        let handles: Vec<_> = (1..opts.threads.min(n.max(1))).map(|_| s.spawn(&worker)).collect();
+        let worker_ref = &worker;
+        let handles: Vec<_> = (1..opts.threads.min(n.max(1))).map(|_| s.spawn(worker_ref)).collect();
         if run0_here {
             let r = one(0, run0_sink);
             if r.is_err() {

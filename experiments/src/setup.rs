@@ -106,7 +106,7 @@ impl Prepared {
                 )),
                 odometry_period_ns: secs_to_ns(&f("odometry_rate_hz"), 1.0 / odometry_hz)?,
                 control_period_ns: secs_to_ns(&f("control_rate_hz"), 1.0 / r.control_rate_hz)?,
-                noise_entity: i as u64,
+                noise_entity: None,
             });
         }
         for (i, a) in robots.iter().enumerate() {
