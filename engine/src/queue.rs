@@ -1,8 +1,8 @@
 //! The event queue: a min-heap ordered by `(time, phase, sequence)`.
 //!
 //! `phase` orders events that fall on the same nanosecond by what they mean (physics first,
-//! so sensors read the ground truth *at* that instant; then sensors, estimators, control and
-//! logging), and `sequence` (insertion order) breaks the remaining ties. Both are integers, so
+//! so sensors read the ground truth *at* that instant; then sensors, estimators, control,
+//! logging and the end of the run), and `sequence` (insertion order) breaks the remaining ties. Both are integers, so
 //! the order, and with it the whole run, is reproducible bit for bit.
 
 use crate::time::SimTime;
@@ -22,6 +22,9 @@ pub enum Phase {
     Control = 3,
     /// Telemetry samples.
     Log = 4,
+    /// The end of a run: after everything else at that instant, so the sample at the end
+    /// time is still taken.
+    End = 5,
 }
 
 struct Entry<E> {

@@ -304,7 +304,7 @@ impl Simulation {
         if cfg.threads == 0 {
             return Err(EngineError::Config { field: "threads".into(), message: "must be at least 1".into() });
         }
-        let dt_s = cfg.physics_tick_ns as f64 * 1e-9;
+        let dt_s = cfg.physics_tick_ns as f64 / 1e9;
         let mut physics = Physics::new(&world, dt_s);
         let mut states = Vec::with_capacity(robots.len());
         let mut infos = Vec::with_capacity(robots.len());
@@ -406,7 +406,7 @@ impl Simulation {
             q.push(SimTime::ZERO, Phase::Control, Ev::Control { period_ns: p });
         }
         q.push(SimTime::ZERO, Phase::Log, Ev::Log);
-        q.push(SimTime(self.cfg.duration_ns), Phase::Log, Ev::End);
+        q.push(SimTime(self.cfg.duration_ns), Phase::End, Ev::End);
     }
 
     /// The current simulated time.
@@ -520,8 +520,7 @@ impl Simulation {
                 self.queue.push(t.plus_nanos(self.cfg.log_period_ns), Phase::Log, Ev::Log);
             }
             Ev::End => {
-                // A log sample scheduled at the same instant has already run (Log events at
-                // that time were pushed earlier, so they precede End in sequence order).
+                // Phase::End sorts after Phase::Log: a sample due at the end time was taken.
                 self.end(run_index, sink);
             }
         }
@@ -562,7 +561,7 @@ impl Simulation {
                     continue;
                 }
                 let pose = poses[offset + k];
-                let dt_s = (t.0 - r.last_odometry_time.0) as f64 * 1e-9;
+                let dt_s = (t.0 - r.last_odometry_time.0) as f64 / 1e9;
                 let truth = r.body.true_input(&r.last_odometry_pose, &pose, dt_s);
                 let reading = r.body.sample_reading(&truth, &mut r.odometry_rng);
                 for (e, label) in r.estimators.iter_mut().zip(&r.labels) {

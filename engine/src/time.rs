@@ -30,7 +30,9 @@ impl SimTime {
 
     /// Seconds since the start, for reporting and for models written in SI units.
     pub fn as_secs_f64(self) -> f64 {
-        self.0 as f64 * 1e-9
+        // Division (not multiplication by 1e-9, which is inexact) gives the correctly
+        // rounded value: 59.9 s prints as 59.9, not 59.900000000000006.
+        self.0 as f64 / 1e9
     }
 
     /// `self + ns`, saturating at the end of representable time.

@@ -2,7 +2,7 @@
 
 use crate::error::{Error, InputError, Result};
 use crate::output::{self, fmt_f64};
-use crate::schema::{LoadedExperiment, Study as StudySpec};
+use crate::schema::{LoadedExperiment, Overrides, Study as StudySpec};
 use crate::setup::Prepared;
 use crate::studies::{Report, Study, consistency::Consistency};
 use crate::traces::TraceSink;
@@ -78,7 +78,9 @@ struct ShardFile<R> {
     fingerprint: String,
     quick: bool,
     origin: PathBuf,
+    base_dir: PathBuf,
     source: String,
+    overrides: Overrides,
     shard: Shard,
     runs: usize,
     first_run: usize,
@@ -91,10 +93,11 @@ pub const SHARD_FILE: &str = "shard.json";
 
 /// A stable fingerprint of the experiment text and mode, so shards of different experiments
 /// (or of a quick and a full run) are never merged.
-fn fingerprint(source: &str, quick: bool) -> String {
+fn fingerprint(source: &str, quick: bool, overrides: &Overrides) -> String {
     // FNV-1a 64: stable across platforms and Rust versions.
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in source.bytes().chain([u8::from(quick)]) {
+    let extra = format!("{quick}{overrides:?}");
+    for b in source.bytes().chain(extra.bytes()) {
         h ^= u64::from(b);
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
@@ -112,6 +115,7 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
     if opts.threads == 0 {
         return Err(InputError::field("--threads", "must be at least 1").into());
     }
+    output::remove_stale_temporaries(out_dir)?;
     let total = prepared.experiment.runs;
     let range = opts.shard.map(|s| s.runs(total)).unwrap_or(0..total);
     let records = compute(study, prepared, range.clone(), out_dir, &mut opts)?;
@@ -120,10 +124,12 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
         let file = ShardFile {
             format: SHARD_FORMAT.into(),
             experiment: prepared.experiment.name.clone(),
-            fingerprint: fingerprint(&prepared.loaded.source, prepared.quick),
+            fingerprint: fingerprint(&prepared.loaded.source, prepared.quick, &prepared.loaded.overrides),
             quick: prepared.quick,
             origin: prepared.loaded.origin.clone(),
+            base_dir: prepared.loaded.base_dir.clone(),
             source: prepared.loaded.source.clone(),
+            overrides: prepared.loaded.overrides,
             shard,
             runs: total,
             first_run: range.start,
@@ -295,9 +301,13 @@ pub fn merge(dirs: &[PathBuf], out_dir: Option<&Path>) -> Result<(PathBuf, Vec<P
     }
     let source = get_str(head, "source").unwrap_or_default();
     let origin = PathBuf::from(get_str(head, "origin").unwrap_or_default());
+    let base = PathBuf::from(get_str(head, "base_dir").unwrap_or_default());
     let quick = head.get("quick").and_then(|q| q.as_bool()).unwrap_or(false);
-    let base = origin.parent().map(Path::to_path_buf).unwrap_or_default();
-    let loaded = LoadedExperiment::from_str(&source, &origin, &base)?;
+    let overrides: Overrides = head
+        .get("overrides")
+        .and_then(|o| serde_json::from_value(o.clone()).ok())
+        .ok_or_else(|| InputError::msg("shard file has no valid `overrides`").in_file(&shards[0].0))?;
+    let loaded = LoadedExperiment::from_str(&source, &origin, &base)?.with_overrides(overrides)?;
     let prepared = Prepared::new(&loaded, quick)?;
     match &prepared.experiment.study {
         StudySpec::Consistency(p) => merge_study(&Consistency { params: p.clone() }, &prepared, shards, out_dir),
@@ -311,7 +321,7 @@ fn merge_study<S: Study>(
     out_dir: Option<&Path>,
 ) -> Result<(PathBuf, Vec<PathBuf>)> {
     let total = prepared.experiment.runs;
-    let fp = fingerprint(&prepared.loaded.source, prepared.quick);
+    let fp = fingerprint(&prepared.loaded.source, prepared.quick, &prepared.loaded.overrides);
     let mut parts: Vec<(usize, Vec<S::Run>)> = Vec::new();
     for (path, v) in shards {
         let f: ShardFile<S::Run> = serde_json::from_value(v)
@@ -348,6 +358,7 @@ fn merge_study<S: Study>(
         .into());
     }
     let out = out_dir.map(Path::to_path_buf).unwrap_or_else(|| default_out_dir(&prepared.experiment.name));
+    output::remove_stale_temporaries(&out)?;
     let report = study.report(prepared, &records)?;
     let files = write_report(prepared, &out, report)?;
     Ok((out, files))
@@ -388,14 +399,15 @@ pub fn describe(prepared: &Prepared) -> String {
         let labels: Vec<String> = r.estimators.iter().map(|x| x.label()).collect();
         let _ = writeln!(
             s,
-            "  robot {}: {} at ({}, {}, {}) rad, estimators [{}], odometry every {} s",
+            "  robot {}: {} driving {}, start ({}, {}) m heading {} rad, estimators [{}], odometry every {} s",
             r.name,
             r.body.kind(),
+            c.drive.kind(),
             fmt_f64(c.start.x_m),
             fmt_f64(c.start.y_m),
-            fmt_f64(c.start.theta_rad),
+            fmt_f64((c.start.theta_rad * 1e4).round() / 1e4),
             labels.join(", "),
-            fmt_f64(c.odometry_period_ns as f64 * 1e-9)
+            fmt_f64(c.odometry_period_ns as f64 / 1e9)
         );
     }
     s

@@ -29,6 +29,23 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Removes temporary files that a killed run left behind (`.<name>.tmp-<pid>`, see
+/// [`write_atomic`]) in `out_dir` and its `plots/` and `traces/` subdirectories. Called before
+/// a run writes there, so a directory never mixes results with stale fragments.
+pub fn remove_stale_temporaries(out_dir: &Path) -> Result<()> {
+    for dir in [out_dir.to_path_buf(), out_dir.join("plots"), out_dir.join("traces")] {
+        let Ok(entries) = fs::read_dir(&dir) else { continue };
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with('.') && name.contains(".tmp-") && entry.path().is_file() {
+                fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Formats a float for CSV/JSON-like text: shortest round-trip representation, so equal
 /// values always print equal bytes, and `NaN`/`inf` spelled out.
 pub fn fmt_f64(v: f64) -> String {

@@ -173,6 +173,18 @@ pub struct LoadedExperiment {
     pub base_dir: PathBuf,
     /// The source text.
     pub source: String,
+    /// Command-line overrides applied on top of the file.
+    pub overrides: Overrides,
+}
+
+/// Command-line overrides of an experiment (`--seed`, `--runs`). They are kept apart from the
+/// file so shard files can record them and `locus merge` reproduces the same experiment.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Overrides {
+    /// Replaces `seed`.
+    pub seed: Option<u64>,
+    /// Replaces the number of runs (also in `--quick` mode).
+    pub runs: Option<usize>,
 }
 
 /// The RON options every locus file is read with: `Some` may be omitted and newtype variants
@@ -187,7 +199,9 @@ impl LoadedExperiment {
     pub fn from_file(path: &Path) -> Result<Self, InputError> {
         let source = std::fs::read_to_string(path)
             .map_err(|e| InputError::msg(format!("cannot read experiment file: {e}")).in_file(path))?;
-        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        // Absolute, so a shard file's experiment resolves its world files from anywhere.
+        let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let base = std::fs::canonicalize(parent).unwrap_or_else(|_| parent.to_path_buf());
         Self::from_str(&source, path, &base)
     }
 
@@ -204,9 +218,31 @@ impl LoadedExperiment {
             origin: origin.to_path_buf(),
             base_dir: base_dir.to_path_buf(),
             source: source.to_string(),
+            overrides: Overrides::default(),
         };
         loaded.experiment.validate().map_err(|e| loaded.locate(e))?;
         Ok(loaded)
+    }
+
+    /// Applies command-line overrides.
+    pub fn with_overrides(mut self, overrides: Overrides) -> Result<Self, InputError> {
+        if overrides.runs == Some(0) {
+            return Err(InputError::field("--runs", "must be at least 1"));
+        }
+        self.overrides = overrides;
+        Ok(self)
+    }
+
+    /// The experiment as it runs: `--quick` overrides from the file, then the command line's.
+    pub fn effective(&self, quick: bool) -> Experiment {
+        let mut e = if quick { self.experiment.quick() } else { self.experiment.clone() };
+        if let Some(seed) = self.overrides.seed {
+            e.seed = seed;
+        }
+        if let Some(runs) = self.overrides.runs {
+            e.runs = runs;
+        }
+        e
     }
 
     /// Adds file and position to an error about a field of this experiment.
@@ -227,6 +263,18 @@ impl LoadedExperiment {
         let path = Path::new(p);
         if path.is_absolute() { path.to_path_buf() } else { self.base_dir.join(path) }
     }
+}
+
+/// Names that become file names: letters, digits, `_` and `-` only, so they can neither
+/// escape the output directory nor collide after a path separator.
+fn check_file_name(field: &str, name: &str) -> Result<(), InputError> {
+    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+        return Err(InputError::field(
+            field,
+            format!("must be non-empty ASCII letters, digits, '_' or '-', got {name:?}"),
+        ));
+    }
+    Ok(())
 }
 
 fn positive(field: &str, v: f64) -> Result<(), InputError> {
@@ -272,9 +320,8 @@ impl Experiment {
         }
         for (i, r) in self.robots.iter().enumerate() {
             let f = |s: &str| format!("robots[{i}].{s}");
-            if r.name.is_empty() {
-                return Err(InputError::field(f("name"), "must not be empty"));
-            }
+            // Robot names become file names (plots/<robot>_*.svg, traces/<run>_<robot>.csv).
+            check_file_name(&f("name"), &r.name)?;
             if self.robots[..i].iter().any(|o| o.name == r.name) {
                 return Err(InputError::field(f("name"), format!("robot name {:?} is used twice", r.name)));
             }

@@ -25,6 +25,21 @@ pub struct Prepared {
     robots: Vec<RobotConfig>,
 }
 
+/// An error and its causes, `a: b: c` (the OS reason of an I/O error is a cause).
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        let m = c.to_string();
+        if !s.contains(&m) {
+            s.push_str(": ");
+            s.push_str(&m);
+        }
+        cur = c.source();
+    }
+    s
+}
+
 fn secs_to_ns(field: &str, s: f64) -> Result<u64, InputError> {
     locus_engine::SimTime::from_secs_f64(s)
         .map(|t| t.as_nanos())
@@ -39,14 +54,14 @@ impl Prepared {
     }
 
     fn build(loaded: &LoadedExperiment, quick: bool) -> Result<Self, InputError> {
-        let experiment = if quick { loaded.experiment.quick() } else { loaded.experiment.clone() };
+        let experiment = loaded.effective(quick);
         let (world, recorded) = match &experiment.world {
             WorldSource::Builtin(name) => {
                 (World::builtin(name).map_err(|e| InputError::field("world", e.to_string()))?, Vec::new())
             }
             WorldSource::File(p) => {
                 let path = loaded.resolve(p);
-                (World::from_file(&path).map_err(|e| InputError::field("world", e.to_string()))?, Vec::new())
+                (World::from_file(&path).map_err(|e| InputError::field("world", error_chain(&e)))?, Vec::new())
             }
             WorldSource::Ewap(dir) => {
                 let path = loaded.resolve(dir);
@@ -156,7 +171,7 @@ impl Prepared {
     pub fn sample_times_s(&self) -> Vec<f64> {
         let cfg = self.sim_config(0, 1);
         let n = cfg.duration_ns / cfg.log_period_ns;
-        (0..=n).map(|k| (k * cfg.log_period_ns) as f64 * 1e-9).collect()
+        (0..=n).map(|k| (k * cfg.log_period_ns) as f64 / 1e9).collect()
     }
 
     /// The true start pose of robot `i`.

@@ -1,0 +1,243 @@
+//! `locus`: run, check, list and merge experiments. The CLI only parses arguments, calls into
+//! `locus-experiments` and maps errors to exit codes (0 ok, 2 bad input, 1 failure while
+//! running).
+
+#[cfg(feature = "rerun")]
+mod rerun_sink;
+
+#[cfg(feature = "rerun")]
+use anyhow::Context as _;
+use clap::{Parser, Subcommand};
+use locus_experiments::batch::{self, BatchOptions, Shard};
+use locus_experiments::schema::{LoadedExperiment, Overrides};
+use locus_experiments::setup::Prepared;
+use locus_experiments::{Error, InputError, shipped};
+use std::io::IsTerminal as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "locus",
+    version,
+    about = "Discrete-event simulator for uncertainty-aware localization of many robots in 2D worlds"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run an experiment (a RON file, or the name of a shipped experiment).
+    Run(RunArgs),
+    /// Validate an experiment and print what would run.
+    Check {
+        /// The experiment file (or shipped name).
+        file: String,
+        /// Check the `--quick` variant.
+        #[arg(long)]
+        quick: bool,
+    },
+    /// List the shipped experiments.
+    List,
+    /// Merge the outputs of `run --shard I/N` into the unsharded result.
+    Merge {
+        /// Shard output directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output directory (default `out/<name>`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The experiment file (or shipped name, e.g. `quickstart`).
+    file: String,
+    /// Output directory (default `out/<name>`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override the experiment seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override the number of Monte Carlo runs.
+    #[arg(long)]
+    runs: Option<usize>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// A run of seconds: the experiment's `quick` overrides (fewer runs, shorter).
+    #[arg(long)]
+    quick: bool,
+    /// Write a Rerun recording of run 0 to this .rrd file.
+    #[arg(long, value_name = "PATH")]
+    rrd: Option<PathBuf>,
+    /// Stream run 0 live to a Rerun viewer (connects to a running one or spawns one).
+    #[arg(long)]
+    rerun: bool,
+    /// Write per-step CSV traces under `traces/`.
+    #[arg(long)]
+    trace: bool,
+    /// Write TUM trajectory files under `traces/` (for evo and similar tools).
+    #[arg(long)]
+    tum: bool,
+    /// Run only shard I of N (0-based) of the Monte Carlo runs; join with `locus merge`.
+    #[arg(long, value_name = "I/N")]
+    shard: Option<String>,
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // clap prints help/version to stdout (exit 0) and usage errors to stderr (exit 2).
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    match dispatch(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let code = e.downcast_ref::<Error>().map(Error::exit_code).unwrap_or(1);
+            eprintln!("error: {e:#}");
+            ExitCode::from(code as u8)
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Run(args) => run(args),
+        Command::Check { file, quick } => {
+            let loaded = load(&file, None, None)?;
+            let prepared = Prepared::new(&loaded, quick).map_err(Error::from)?;
+            print!("{}", batch::describe(&prepared));
+            println!("ok: {} is valid", loaded.origin.display());
+            Ok(())
+        }
+        Command::List => {
+            for (file, source) in shipped::SHIPPED {
+                let origin = Path::new("experiments").join(file);
+                match LoadedExperiment::from_str(source, &origin, Path::new("experiments")) {
+                    Ok(l) => println!(
+                        "{:<24} {:<12} {}",
+                        origin.display(),
+                        l.experiment.study.name(),
+                        l.experiment.description
+                    ),
+                    Err(e) => println!("{:<24} (invalid: {e})", origin.display()),
+                }
+            }
+            Ok(())
+        }
+        Command::Merge { dirs, out } => {
+            let (out, files) = batch::merge(&dirs, out.as_deref())?;
+            report_files(&out, &files);
+            Ok(())
+        }
+    }
+}
+
+/// Loads an experiment file, or a shipped experiment by name when no such file exists.
+fn load(file: &str, seed: Option<u64>, runs: Option<usize>) -> anyhow::Result<LoadedExperiment> {
+    let path = Path::new(file);
+    let shipped = if path.exists() || file.contains(std::path::MAIN_SEPARATOR) { None } else { shipped::find(file) };
+    let loaded = match shipped {
+        Some((name, source)) => {
+            let origin = Path::new("experiments").join(name);
+            LoadedExperiment::from_str(source, &origin, Path::new("experiments")).map_err(Error::from)?
+        }
+        None if !path.exists() => {
+            return Err(Error::from(
+                InputError::msg("no such file, and not the name of a shipped experiment (see `locus list`)")
+                    .in_file(path),
+            )
+            .into());
+        }
+        None => LoadedExperiment::from_file(path).map_err(Error::from)?,
+    };
+    let loaded = loaded.with_overrides(Overrides { seed, runs }).map_err(Error::from)?;
+    Ok(loaded)
+}
+
+fn run(args: RunArgs) -> anyhow::Result<()> {
+    let threads = match args.threads {
+        Some(0) => return Err(Error::from(InputError::field("--threads", "must be at least 1")).into()),
+        Some(t) => t,
+        None => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+    };
+    let shard = args.shard.as_deref().map(Shard::parse).transpose().map_err(Error::from)?;
+    if args.rerun && args.rrd.is_some() {
+        return Err(Error::from(InputError::msg("use either --rrd PATH or --rerun, not both")).into());
+    }
+    let loaded = load(&args.file, args.seed, args.runs)?;
+    let prepared = Prepared::new(&loaded, args.quick).map_err(Error::from)?;
+    let out = args.out.clone().unwrap_or_else(|| batch::default_out_dir(&prepared.experiment.name));
+
+    #[cfg(feature = "rerun")]
+    let mut rerun = match (&args.rrd, args.rerun) {
+        (Some(p), _) => {
+            Some(rerun_sink::RerunSink::to_file(p).with_context(|| format!("cannot record to {}", p.display()))?)
+        }
+        (None, true) => Some(rerun_sink::RerunSink::spawn_or_connect()?),
+        _ => None,
+    };
+    #[cfg(not(feature = "rerun"))]
+    if args.rrd.is_some() || args.rerun {
+        return Err(Error::from(InputError::msg(
+            "this locus was built without the `rerun` feature; rebuild with default features for --rrd/--rerun",
+        ))
+        .into());
+    }
+
+    let total = shard.map(|s| s.runs(prepared.experiment.runs).len()).unwrap_or(prepared.experiment.runs);
+    let bar = if std::io::stderr().is_terminal() {
+        let b = indicatif::ProgressBar::new(total as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} runs, {elapsed} elapsed, ETA {eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        b.set_message(prepared.experiment.name.clone());
+        Some(b)
+    } else {
+        None
+    };
+    let progress = |done: usize| {
+        if let Some(b) = &bar {
+            b.set_position(done as u64);
+        }
+    };
+    let opts = BatchOptions {
+        threads,
+        shard,
+        trace: args.trace,
+        tum: args.tum,
+        #[cfg(feature = "rerun")]
+        run0_sink: rerun.as_mut().map(|r| r as &mut dyn locus_engine::Sink),
+        #[cfg(not(feature = "rerun"))]
+        run0_sink: None,
+        progress: Some(&progress),
+    };
+    let outcome = batch::run(&prepared, &out, opts);
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let outcome = outcome?;
+    #[cfg(feature = "rerun")]
+    if let Some(r) = rerun {
+        r.finish().context("finishing the Rerun recording")?;
+        if let Some(p) = &args.rrd {
+            println!("recording of run 0: {}", p.display());
+        }
+    }
+    report_files(&out, &outcome.files);
+    Ok(())
+}
+
+fn report_files(out: &Path, files: &[PathBuf]) {
+    let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+    println!("wrote {}: {}", out.display(), names.join(", "));
+}
