@@ -16,11 +16,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
-use locus_engine::{NullSink, RobotConfig, SimConfig, SimTime, Simulation};
+use locus_engine::{NullSink, RobotConfig, SimTime, Simulation};
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::{Body, Drive, Pose, Unicycle};
 use locus_worlds::{Bounds, Wall, World, WorldMap};
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 
 /// Simulated time advanced per iteration (1 s).
 const SPAN_NS: u64 = 1_000_000_000;
@@ -30,6 +30,8 @@ const WARM_UP_NS: u64 = 2_000_000_000;
 const ODOMETRY_PERIOD_NS: u64 = 10_000_000;
 const CONTROL_PERIOD_NS: u64 = 10_000_000;
 const PHYSICS_TICK_NS: u64 = 10_000_000;
+/// Telemetry sample period (10 Hz, as the shipped experiments), into a [`NullSink`].
+const LOG_PERIOD_NS: u64 = 100_000_000;
 
 /// Figure-eight lobe radius and speed (as in `experiments/quickstart.ron`).
 const LOBE_RADIUS_M: f64 = 1.1;
@@ -89,41 +91,32 @@ fn open_world(n: usize) -> World {
 }
 
 /// `n` robots, one per grid cell, each driving a figure eight about its cell centre.
-fn robots(n: usize) -> Vec<RobotConfig> {
+fn robots(n: usize) -> impl Iterator<Item = RobotConfig> {
     let (cols, _) = grid(n);
-    let p0 = Matrix3::from_diagonal(&nalgebra::Vector3::new(1e-4, 1e-4, 1.0_f64.to_radians().powi(2)));
-    (0..n)
-        .map(|i| {
-            let (c, r) = (i % cols, i / cols);
-            let start = Pose::new(MARGIN_M + (c as f64 + 0.5) * CELL_X_M, MARGIN_M + (r as f64 + 0.5) * CELL_Y_M, 0.0);
-            RobotConfig {
-                name: format!("r{i}"),
-                body: unicycle(),
-                start,
-                drive: Drive::figure_eight(&start, LOBE_RADIUS_M, SPEED_MPS).expect("valid drive constants"),
-                estimators: vec![EstimatorSpec::ukf_default()],
-                initial_covariance: p0,
-                odometry_period_ns: ODOMETRY_PERIOD_NS,
-                control_period_ns: CONTROL_PERIOD_NS,
-                noise_entity: i as u64,
-            }
-        })
-        .collect()
+    (0..n).map(move |i| {
+        let (c, r) = (i % cols, i / cols);
+        let start = Pose::new(MARGIN_M + (c as f64 + 0.5) * CELL_X_M, MARGIN_M + (r as f64 + 0.5) * CELL_Y_M, 0.0);
+        let drive = Drive::figure_eight(&start, LOBE_RADIUS_M, SPEED_MPS).expect("valid drive constants");
+        let mut robot = RobotConfig::new(format!("r{i}"), unicycle(), start, drive);
+        // Spelled out rather than left to the defaults: these are what the figures are for.
+        robot.estimators = vec![EstimatorSpec::ukf_default()];
+        robot.odometry_period_ns = ODOMETRY_PERIOD_NS;
+        robot.control_period_ns = CONTROL_PERIOD_NS;
+        robot.initial_covariance = Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, 1e-4));
+        robot
+    })
 }
 
 /// A warmed-up simulation of `n` robots on `threads` worker threads.
 fn fleet(n: usize, threads: usize) -> Simulation {
-    let cfg = SimConfig {
-        seed: 7,
-        run: 0,
-        physics_tick_ns: PHYSICS_TICK_NS,
-        log_period_ns: 100_000_000,
+    let builder = Simulation::builder(Arc::new(open_world(n)))
+        .seed(7)
+        .physics_tick_ns(PHYSICS_TICK_NS)
+        .log_period_ns(LOG_PERIOD_NS)
         // Far beyond anything the bench reaches, so the run never ends under it.
-        duration_ns: 1_000_000 * 1_000_000_000,
-        stop_when_drives_finish: false,
-        threads,
-    };
-    let mut sim = Simulation::new(Arc::new(open_world(n)), robots(n), cfg).expect("the bench fleet is valid");
+        .duration_s(1e6)
+        .threads(threads);
+    let mut sim = robots(n).fold(builder, |b, r| b.robot(r)).build().expect("the bench fleet is valid");
     sim.run_until(SimTime(WARM_UP_NS), 0, &mut NullSink).expect("warm-up runs");
     sim
 }
@@ -141,8 +134,10 @@ fn bench_fleet(c: &mut Criterion) {
         }
         g.throughput(Throughput::Elements(n as u64 * SPAN_NS / 1_000_000_000));
         for threads in [1usize, 2] {
-            let mut sim = fleet(n, threads);
-            g.bench_with_input(BenchmarkId::new(format!("threads={threads}"), format!("n={n}")), &n, |b, _| {
+            // Built on first use, so a filtered run (`-- 'n=100$'`) does not build the others.
+            let mut fleet_sim: Option<Simulation> = None;
+            g.bench_with_input(BenchmarkId::new(format!("threads={threads}"), format!("n={n}")), &n, |b, &n| {
+                let sim = fleet_sim.get_or_insert_with(|| fleet(n, threads));
                 b.iter(|| {
                     let until = SimTime(sim.now().as_nanos() + SPAN_NS);
                     let report = sim.run_until(until, 0, &mut NullSink).expect("fleet runs");
@@ -151,8 +146,10 @@ fn bench_fleet(c: &mut Criterion) {
             });
             // The robots never touch: a contact would mean the layout above is wrong and
             // the bench measures collision handling it does not mean to.
-            let contacts: u64 = sim.run_until(sim.now(), 0, &mut NullSink).expect("runs").contacts.iter().sum();
-            assert_eq!(contacts, 0, "fleet layout produced contacts");
+            if let Some(sim) = fleet_sim.as_mut() {
+                let contacts: u64 = sim.run_until(sim.now(), 0, &mut NullSink).expect("runs").contacts.iter().sum();
+                assert_eq!(contacts, 0, "fleet layout produced contacts");
+            }
         }
     }
     g.finish();

@@ -161,7 +161,7 @@ fn run_fleet(threads: usize, n: usize) -> Record {
         let (x, y) = (-9.0 + (i % 30) as f64 * 0.6, -9.0 + (i / 30) as f64 * 0.6);
         let start = Pose::new(x, y, 0.3 * i as f64);
         let drive = Drive::circle(&start, 0.25, 0.05, i % 2 == 0).unwrap();
-        let mut r = robot(&format!("r{i}"), start, drive, 0.004);
+        let r = robot(&format!("r{i}"), start, drive, 0.004);
         robots.push(r);
     }
     let mut sim = Simulation::new(world, robots, SimConfig { threads, seed: 7, ..cfg(1.0) }).unwrap();
