@@ -10,6 +10,9 @@
 //! factor.
 //!
 //! Run with `cargo bench -p locus-engine --bench fleet` (filter e.g. `-- 'n=10000'`).
+//! Peak memory of one configuration: a fleet is built only when its benchmark runs, so
+//! `/usr/bin/time -v <target>/release/deps/fleet-<hash> --bench 'threads=1/n=10000'` reports
+//! the maximum resident set of that fleet alone (plus ~13 MB of process and criterion).
 
 use std::hint::black_box;
 use std::sync::Arc;

@@ -183,8 +183,11 @@ impl Physics {
         out
     }
 
-    /// True when every robot pose is finite (rapier quarantines bodies that are not).
-    pub fn all_finite(&self) -> bool {
-        (0..self.robots.len()).all(|i| self.pose(i).is_finite()) && self.world.quarantine().is_empty()
+    /// Writes every robot's pose into `out` (reusing its allocation); returns false when a
+    /// pose is not finite or rapier quarantined a body for being non-finite.
+    pub fn poses_into(&self, out: &mut Vec<Pose>) -> bool {
+        out.clear();
+        out.extend((0..self.robots.len()).map(|i| self.pose(i)));
+        out.iter().all(Pose::is_finite) && self.world.quarantine().is_empty()
     }
 }

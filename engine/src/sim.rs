@@ -240,6 +240,7 @@ struct RobotState {
     control_period_ns: u64,
     command: Command,
     finished: bool,
+    just_finished: bool,
     samples: Vec<EstimateSample>,
 }
 
@@ -259,6 +260,9 @@ pub struct Simulation {
     physics: Physics,
     robots: Vec<RobotState>,
     infos: Vec<RobotInfo>,
+    /// Ground truth of every robot after the last physics step (one buffer, refreshed per
+    /// step, instead of a copy per sensor and control event).
+    poses: Vec<Pose>,
     queue: EventQueue<Ev>,
     now: SimTime,
     events: u64,
@@ -273,6 +277,44 @@ fn check_period(field: &str, ns: u64) -> Result<(), EngineError> {
         return Err(EngineError::Config { field: field.into(), message: "must be a positive period".into() });
     }
     Ok(())
+}
+
+/// Start positions hashed on a grid of cells as wide as the largest body, so the overlap
+/// check of N robots is O(N) (a pairwise check took 0.7 s at 10 000 robots, minutes at 100 000).
+struct StartGrid {
+    cell_m: f64,
+    cells: std::collections::HashMap<(i64, i64), Vec<PlacedBody>>,
+}
+
+/// A robot already placed: index, start position, radius.
+type PlacedBody = (usize, [f64; 2], f64);
+
+impl StartGrid {
+    fn new(cell_m: f64) -> Self {
+        Self { cell_m: if cell_m > 0.0 && cell_m.is_finite() { cell_m } else { 1.0 }, cells: Default::default() }
+    }
+
+    fn cell(&self, p: [f64; 2]) -> (i64, i64) {
+        ((p[0] / self.cell_m).floor() as i64, (p[1] / self.cell_m).floor() as i64)
+    }
+
+    /// Adds a body; returns the lowest-indexed earlier body it overlaps, if any.
+    fn insert(&mut self, index: usize, p: [f64; 2], radius_m: f64) -> Option<usize> {
+        let (cx, cy) = self.cell(p);
+        let mut hit: Option<usize> = None;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for (j, q, r) in self.cells.get(&(cx + dx, cy + dy)).into_iter().flatten() {
+                    let d = ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2)).sqrt();
+                    if d < r + radius_m {
+                        hit = Some(hit.map_or(*j, |h| h.min(*j)));
+                    }
+                }
+            }
+        }
+        self.cells.entry((cx, cy)).or_default().push((index, p, radius_m));
+        hit
+    }
 }
 
 /// Draws `x ~ N(0, P)` (via Cholesky; zero for a zero `P`).
@@ -307,7 +349,9 @@ impl Simulation {
         let dt_s = cfg.physics_tick_ns as f64 / 1e9;
         let mut physics = Physics::new(&world, dt_s);
         let mut states = Vec::with_capacity(robots.len());
-        let mut infos = Vec::with_capacity(robots.len());
+        let mut infos: Vec<RobotInfo> = Vec::with_capacity(robots.len());
+        let max_radius_m = robots.iter().map(|r| r.body.radius_m()).fold(0.0, f64::max);
+        let mut starts = StartGrid::new(2.0 * max_radius_m);
         for (index, rc) in robots.into_iter().enumerate() {
             check_period(&format!("robots[{index}].odometry_period"), rc.odometry_period_ns)?;
             check_period(&format!("robots[{index}].control_period"), rc.control_period_ns)?;
@@ -321,13 +365,8 @@ impl Simulation {
                     radius_m,
                 });
             }
-            for (j, other) in states.iter().enumerate() {
-                let o: &RobotState = other;
-                let op = physics.pose(j);
-                let d = ((op.x_m - rc.start.x_m).powi(2) + (op.y_m - rc.start.y_m).powi(2)).sqrt();
-                if d < radius_m + o.body.radius_m() {
-                    return Err(EngineError::StartOverlap { a: o.name.clone(), b: rc.name.clone() });
-                }
+            if let Some(j) = starts.insert(index, rc.start.position(), radius_m) {
+                return Err(EngineError::StartOverlap { a: infos[j].name.clone(), b: rc.name.clone() });
             }
             physics.add_robot(&rc.start, radius_m);
             let entity = rc.noise_entity.unwrap_or(index as u64);
@@ -352,7 +391,9 @@ impl Simulation {
                 name: rc.name.clone(),
                 body: rc.body.kind(),
                 radius_m,
-                planned_path: rc.drive.planned_path(),
+                // Built when a run begins (see `run_until`): at 10 000 robots keeping them costs
+                // ~110 MB and, measured, 20 % of the run time through scattered heap blocks.
+                planned_path: Vec::new(),
                 estimators: labels.clone(),
             });
             states.push(RobotState {
@@ -372,6 +413,7 @@ impl Simulation {
                 control_period_ns: rc.control_period_ns,
                 command: Command { v_mps: 0.0, omega_radps: 0.0 },
                 finished: false,
+                just_finished: false,
             });
         }
         let mut sim = Self {
@@ -381,6 +423,7 @@ impl Simulation {
             physics,
             robots: states,
             infos,
+            poses: Vec::new(),
             queue: EventQueue::new(),
             now: SimTime::ZERO,
             events: 0,
@@ -388,6 +431,7 @@ impl Simulation {
             started: false,
             ended: false,
         };
+        sim.physics.poses_into(&mut sim.poses);
         sim.schedule_initial();
         Ok(sim)
     }
@@ -419,14 +463,20 @@ impl Simulation {
         &self.world
     }
 
-    /// Static facts about every robot.
+    /// Static facts about every robot (`planned_path` is empty here: it is computed for the
+    /// sink's `begin_run` only; see [`Simulation::planned_path`]).
     pub fn robot_infos(&self) -> &[RobotInfo] {
         &self.infos
     }
 
+    /// The path robot `i`'s drive intends to follow (computed on each call).
+    pub fn planned_path(&self, i: usize) -> Vec<[f64; 2]> {
+        self.robots[i].drive.planned_path()
+    }
+
     /// Ground-truth pose of robot `i`.
     pub fn true_pose(&self, i: usize) -> Pose {
-        self.physics.pose(i)
+        self.poses[i]
     }
 
     /// Current beliefs of robot `i`'s estimators, in [`RobotInfo::estimators`] order.
@@ -457,7 +507,13 @@ impl Simulation {
     ) -> Result<RunReport, EngineError> {
         if !self.started {
             self.started = true;
-            sink.begin_run(run_index, &self.world, &self.infos);
+            let infos: Vec<RobotInfo> = self
+                .infos
+                .iter()
+                .zip(&self.robots)
+                .map(|(info, r)| RobotInfo { planned_path: r.drive.planned_path(), ..info.clone() })
+                .collect();
+            sink.begin_run(run_index, &self.world, &infos);
         }
         while !self.ended {
             match self.queue.peek_time() {
@@ -490,7 +546,7 @@ impl Simulation {
                 }
                 let contacts = self.physics.step();
                 self.physics_ticks += 1;
-                if !self.physics.all_finite() {
+                if !self.physics.poses_into(&mut self.poses) {
                     return Err(EngineError::Physics { time: t });
                 }
                 for c in contacts {
@@ -541,7 +597,7 @@ impl Simulation {
             }
             let sample = RobotSample {
                 robot: i,
-                true_pose: self.physics.pose(i),
+                true_pose: self.poses[i],
                 estimates: &r.samples,
                 command_v_mps: r.command.v_mps,
                 command_omega_radps: r.command.omega_radps,
@@ -554,7 +610,7 @@ impl Simulation {
     /// sample, read through the noisy encoder model, predicts every estimator.
     fn odometry(&mut self, period_ns: u64) -> Result<(), EngineError> {
         let t = self.now;
-        let poses: Vec<Pose> = (0..self.robots.len()).map(|i| self.physics.pose(i)).collect();
+        let poses = &self.poses;
         let work = |chunk: &mut [RobotState], offset: usize| -> Option<(usize, String, EstimatorError)> {
             for (k, r) in chunk.iter_mut().enumerate() {
                 if r.odometry_period_ns != period_ns {
@@ -581,19 +637,26 @@ impl Simulation {
         Ok(())
     }
 
-    /// Drive controllers for every robot with this period. Returns robots whose drive just
-    /// finished.
+    /// Drive controllers for every robot with this period (split over threads like the
+    /// encoder samples). Returns robots whose drive just finished.
     fn control(&mut self, period_ns: u64) -> Vec<usize> {
         let t_s = self.now.as_secs_f64();
-        let poses: Vec<Pose> = (0..self.robots.len()).map(|i| self.physics.pose(i)).collect();
+        let poses = &self.poses;
+        let work = |chunk: &mut [RobotState], offset: usize| -> Option<()> {
+            for (k, r) in chunk.iter_mut().enumerate() {
+                if r.control_period_ns != period_ns {
+                    continue;
+                }
+                r.command = r.drive.command(t_s, &poses[offset + k]);
+                r.just_finished = !r.finished && r.drive.is_finished(t_s);
+                r.finished |= r.just_finished;
+            }
+            None
+        };
+        for_each_chunk(&mut self.robots, self.cfg.threads, work);
         let mut finished = Vec::new();
         for (i, r) in self.robots.iter_mut().enumerate() {
-            if r.control_period_ns != period_ns {
-                continue;
-            }
-            r.command = r.drive.command(t_s, &poses[i]);
-            if !r.finished && r.drive.is_finished(t_s) {
-                r.finished = true;
+            if std::mem::take(&mut r.just_finished) {
                 finished.push(i);
             }
         }

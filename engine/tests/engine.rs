@@ -265,3 +265,16 @@ fn builder_gives_robots_independent_noise() {
     assert_ne!(ea, eb);
     assert!(Simulation::builder(arena(None)).duration_s(f64::NAN).build().is_err());
 }
+
+#[test]
+fn overlapping_starts_are_rejected() {
+    let world = arena(None);
+    let a = Pose::new(0.0, 0.0, 0.0);
+    let b = Pose::new(0.3, 0.0, 0.0); // radius 0.2 m each: centres closer than 0.4 m overlap
+    let c = Pose::new(5.0, 0.0, 0.0);
+    let mk = |n: &str, p: Pose| robot(n, p, Drive::straight(&p, 0.5, None).unwrap(), 0.0);
+    let err =
+        Simulation::new(world.clone(), vec![mk("a", a), mk("c", c), mk("b", b)], cfg(1.0)).err().expect("overlap");
+    assert!(err.to_string().contains("'a' and 'b'"), "{err}");
+    assert!(Simulation::new(world, vec![mk("a", a), mk("c", c)], cfg(1.0)).is_ok());
+}

@@ -15,7 +15,7 @@
 
 use crate::params::{self, ParamError};
 use locus_worlds::{Pose, wrap_angle};
-use nalgebra::{Matrix2, Matrix3, Matrix3x2};
+use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector3};
 use rand_distr::{Distribution, StandardNormal, StandardUniform};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -84,9 +84,13 @@ fn sinc_prime(u: f64) -> f64 {
 /// `r = s / gamma` (`r (sin(theta + gamma) - sin theta)`, `r (cos theta - cos(theta + gamma))`:
 /// the printed signs of the thesis are swapped), but stays finite for straight motion.
 pub(crate) fn arc_step(pose: &Pose, s_m: f64, gamma_rad: f64) -> Pose {
-    let phi = pose.theta_rad + 0.5 * gamma_rad;
-    let chord = s_m * sinc(0.5 * gamma_rad);
-    Pose::new(pose.x_m + chord * phi.cos(), pose.y_m + chord * phi.sin(), pose.theta_rad + gamma_rad)
+    arc_step_with_chord(pose, s_m * sinc(0.5 * gamma_rad), gamma_rad)
+}
+
+/// [`arc_step`] with the chord length precomputed (shared by every point moved by one input).
+fn arc_step_with_chord(pose: &Pose, chord_m: f64, gamma_rad: f64) -> Pose {
+    let (sin_phi, cos_phi) = (pose.theta_rad + 0.5 * gamma_rad).sin_cos();
+    Pose::new(pose.x_m + chord_m * cos_phi, pose.y_m + chord_m * sin_phi, pose.theta_rad + gamma_rad)
 }
 
 /// The arc `(s, gamma)` of an exact-arc motion from `from` to `to` (the inverse of
@@ -432,6 +436,27 @@ impl Body {
         }
     }
 
+    /// [`Body::propagate`] of many states `[x, y, theta]` through one input (the UKF's sigma
+    /// points): the input conversion and the arc's chord are computed once, not per state.
+    /// Results equal `propagate` state by state.
+    pub fn propagate_many(&self, states: &mut [Vector3<f64>], input: &OdometryInput) {
+        match self {
+            Self::Unicycle(u) => {
+                let (l, r) = u.wheel_displacements(input);
+                let (s, gamma) = u.arc(l, r);
+                let chord = s * sinc(0.5 * gamma);
+                for x in states {
+                    *x = arc_step_with_chord(&Pose::from_vector(x), chord, gamma).to_vector();
+                }
+            }
+            Self::FriWalk(_) => {
+                for x in states {
+                    *x = self.propagate(&Pose::from_vector(x), input).to_vector();
+                }
+            }
+        }
+    }
+
     /// `(I + dG/dp, dG/du)` at `(pose, input)`, `u` in the body's native input coordinates
     /// (`[L, R]` in metres for the unicycle, `[v, omega]` for the FriWalk).
     pub fn jacobians(&self, pose: &Pose, input: &OdometryInput) -> (Matrix3<f64>, Matrix3x2<f64>) {
@@ -521,6 +546,25 @@ mod tests {
 
     fn pose_close(a: &Pose, b: &Pose, tol: f64) -> bool {
         (a.x_m - b.x_m).abs() < tol && (a.y_m - b.y_m).abs() < tol && wrap_angle(a.theta_rad - b.theta_rad).abs() < tol
+    }
+
+    #[test]
+    fn propagate_many_equals_propagate_bitwise() {
+        let inputs = [
+            OdometryInput::Wheels { left_m: 0.012, right_m: 0.0135 },
+            OdometryInput::Wheels { left_m: 0.0, right_m: 0.0 },
+            OdometryInput::Velocity { v_mps: 0.4, omega_radps: -0.3, dt_s: 0.2 },
+        ];
+        let states = [Vector3::new(1.0, -2.0, 3.1), Vector3::new(0.0, 0.0, -3.14), Vector3::new(5.0, 1.0, 7.0)];
+        for body in [Body::Unicycle(unicycle()), Body::FriWalk(FriWalk::default())] {
+            for input in &inputs {
+                let mut many = states;
+                body.propagate_many(&mut many, input);
+                for (m, s) in many.iter().zip(&states) {
+                    assert_eq!(*m, body.propagate(&Pose::from_vector(s), input).to_vector());
+                }
+            }
+        }
     }
 
     proptest::proptest! {

@@ -124,9 +124,7 @@ impl Ukf {
         check_odometry(input)?;
         let prior = Pose::from_vector(&self.x);
         let mut sigmas = draw(&self.x, &self.p, self.spread)?;
-        for s in sigmas.iter_mut() {
-            *s = body.propagate(&Pose::from_vector(s), input).to_vector();
-        }
+        body.propagate_many(&mut sigmas, input);
         let x = circular_mean(&sigmas, &self.wm);
         let mut p = body.process_noise(&prior, input);
         // FilterPy sums the outer products first and adds Q last; same order here.
