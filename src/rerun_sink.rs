@@ -41,7 +41,9 @@ use rerun::components::TextLogLevel;
 use rerun::{AsComponents, EntityPath, EntityPathPart, RecordingStream, RecordingStreamBuilder};
 
 use locus_engine::{RobotInfo, RobotSample, SimEvent, SimTime, Sink};
+use locus_robots::metrics;
 use locus_worlds::World;
+use nalgebra::{Matrix2, Matrix3};
 
 /// The Rerun SDK version compiled into `locus`. Rerun promises no compatibility across
 /// versions, so the viewer must be exactly this version.
@@ -798,21 +800,10 @@ fn flush_paths(rec: &RecordingStream, state: &mut RunState, t: SimTime, force: b
     Ok(())
 }
 
-/// Eigen-decomposition of the symmetric 2x2 matrix `[[a, b], [b, d]]`: `(l_max, l_min, phi)`
-/// with `phi` the angle of the major axis from +x.
-fn sym2_eigen([a, b, d]: [f64; 3]) -> (f64, f64, f64) {
-    let mean = 0.5 * (a + d);
-    let r = (0.5 * (a - d)).hypot(b);
-    (mean + r, mean - r, 0.5 * (2.0 * b).atan2(a - d))
-}
-
-/// `u_p = sqrt(max eig P_xy)` (thesis eq. 4.5); `None` for a non-finite covariance. Slightly
-/// negative eigenvalues (round-off of a PSD matrix) count as zero.
-fn position_uncertainty_m(p_xy: [f64; 3]) -> Option<f64> {
-    if !p_xy.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    Some(sym2_eigen(p_xy).0.max(0.0).sqrt())
+/// `u_p = sqrt(max eig P_xy)` (thesis eq. 4.5, [`metrics::u_p`]); `None` for a non-finite
+/// covariance. Slightly negative eigenvalues (round-off of a PSD matrix) count as zero.
+fn position_uncertainty_m([a, b, d]: [f64; 3]) -> Option<f64> {
+    [a, b, d].iter().all(|v| v.is_finite()).then(|| metrics::u_p(&Matrix3::new(a, b, 0.0, b, d, 0.0, 0.0, 0.0, 0.0)))
 }
 
 /// The closed polygon `{ x : (x - c)^T P^-1 (x - c) = chi2 }` of the covariance `P = [[a, b],
@@ -822,8 +813,8 @@ fn covariance_ellipse(center: [f64; 2], p_xy: [f64; 3], chi2: f64, segments: usi
     if !p_xy.iter().chain(&center).all(|v| v.is_finite()) || segments < 3 {
         return None;
     }
-    let (l1, l2, phi) = sym2_eigen(p_xy);
-    let (s1, s2) = ((chi2 * l1.max(0.0)).sqrt(), (chi2 * l2.max(0.0)).sqrt());
+    let (major, minor, phi) = metrics::ellipse_axes(&Matrix2::new(p_xy[0], p_xy[1], p_xy[1], p_xy[2]))?;
+    let (s1, s2) = (chi2.sqrt() * major, chi2.sqrt() * minor);
     let (sin_phi, cos_phi) = phi.sin_cos();
     Some(
         (0..=segments)

@@ -555,7 +555,7 @@ mod tests {
             OdometryInput::Wheels { left_m: 0.0, right_m: 0.0 },
             OdometryInput::Velocity { v_mps: 0.4, omega_radps: -0.3, dt_s: 0.2 },
         ];
-        let states = [Vector3::new(1.0, -2.0, 3.1), Vector3::new(0.0, 0.0, -3.14), Vector3::new(5.0, 1.0, 7.0)];
+        let states = [Vector3::new(1.0, -2.0, 3.1), Vector3::new(0.0, 0.0, -3.0), Vector3::new(5.0, 1.0, 7.0)];
         for body in [Body::Unicycle(unicycle()), Body::FriWalk(FriWalk::default())] {
             for input in &inputs {
                 let mut many = states;

@@ -173,9 +173,31 @@ pub fn prob_within_radius(cov_xy: &Matrix2<f64>, lambda_m: f64) -> f64 {
 const TRAPEZOID_MAX_NODES: usize = 1 << 10;
 
 /// The inverse CDF of the chi-square distribution with 2 degrees of freedom,
-/// `-2 ln(1 - psi)` (closed form).
-fn chi2_2_quantile(psi: f64) -> f64 {
+/// `-2 ln(1 - psi)` (closed form): the squared Mahalanobis radius of the position ellipse
+/// holding probability `psi` (5.991 for 0.95).
+pub fn chi2_2_quantile(psi: f64) -> f64 {
     -2.0 * (-psi).ln_1p()
+}
+
+/// The 1-sigma semi-axes `(major, minor)` (m) and the major axis angle from +x (rad) of the
+/// position covariance `cov_xy`; scale both by `sqrt(chi2_2_quantile(p))` for the ellipse
+/// holding probability `p`. `None` unless `cov_xy` is finite, symmetric and positive
+/// semi-definite (relative tolerance 1e-9, covering rounding in a filter update).
+pub fn ellipse_axes(cov_xy: &Matrix2<f64>) -> Option<(f64, f64, f64)> {
+    let (a, b1, b2, d) = (cov_xy[(0, 0)], cov_xy[(0, 1)], cov_xy[(1, 0)], cov_xy[(1, 1)]);
+    if ![a, b1, b2, d].iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let tol = 1e-9 * a.abs().max(d.abs()).max(b1.abs()).max(f64::MIN_POSITIVE);
+    if (b1 - b2).abs() > tol {
+        return None;
+    }
+    let (l1, l2) = sym2_eigenvalues(cov_xy);
+    if l2 < -tol {
+        return None;
+    }
+    let angle = 0.5 * (b1 + b2).atan2(a - d);
+    Some((l1.max(0.0).sqrt(), l2.max(0.0).sqrt(), angle))
 }
 
 /// `sqrt(lambda_max * chi2_2^{-1}(psi))`: the major semi-axis of the ellipse that holds
@@ -362,6 +384,16 @@ mod tests {
         assert_eq!(prob_within_radius(&Matrix2::identity(), f64::INFINITY), 1.0);
         assert!(prob_within_radius(&Matrix2::new(1.0, 0.0, 0.0, -0.5), 0.1).is_nan());
         assert!(prob_within_radius(&Matrix2::new(f64::NAN, 0.0, 0.0, 1.0), 0.1).is_nan());
+    }
+
+    #[test]
+    fn ellipse_axes_of_a_rotated_covariance() {
+        let cov = rotated(0.09, 0.01, 0.5);
+        let (major, minor, angle) = ellipse_axes(&cov).expect("PSD");
+        assert!((major - 0.3).abs() < 1e-12 && (minor - 0.1).abs() < 1e-12 && (angle - 0.5).abs() < 1e-12);
+        assert!(ellipse_axes(&Matrix2::new(1.0, 0.0, 0.0, -1.0)).is_none(), "not PSD");
+        assert!(ellipse_axes(&Matrix2::new(1.0, 0.5, 0.0, 1.0)).is_none(), "not symmetric");
+        assert!((chi2_2_quantile(0.95) - 5.991_464_547_107_979).abs() < 1e-12);
     }
 
     #[test]

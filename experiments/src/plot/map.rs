@@ -77,23 +77,8 @@ impl Ellipse {
     /// covariance update).
     pub fn axes(&self, k: f64) -> Option<(f64, f64, f64)> {
         let [[a, b1], [b2, d]] = self.cov_xy;
-        if ![a, b1, b2, d].iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        let scale = a.abs().max(d.abs()).max(b1.abs()).max(f64::MIN_POSITIVE);
-        let tol = 1e-9 * scale;
-        if (b1 - b2).abs() > tol {
-            return None;
-        }
-        let b = 0.5 * (b1 + b2);
-        let mean = 0.5 * (a + d);
-        let r = (0.5 * (a - d)).hypot(b);
-        let (l1, l2) = (mean + r, mean - r);
-        if l2 < -tol {
-            return None;
-        }
-        let angle = 0.5 * (2.0 * b).atan2(a - d);
-        Some((k * l1.max(0.0).sqrt(), k * l2.max(0.0).sqrt(), angle))
+        let (major, minor, angle) = locus_robots::metrics::ellipse_axes(&nalgebra::Matrix2::new(a, b1, b2, d))?;
+        Some((k * major, k * minor, angle))
     }
 }
 

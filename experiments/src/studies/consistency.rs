@@ -22,9 +22,6 @@ use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-/// The 2-dof chi-square quantile at 0.95: the 95 % ellipse is `e^T P^-1 e < 5.991`.
-const CHI2_2DOF_95: f64 = 5.991_464_547_107_979;
-
 /// The study with its parameters.
 pub struct Consistency {
     /// Parameters from the experiment.
@@ -127,6 +124,8 @@ impl Study for Consistency {
         let times = prepared.sample_times_s();
         let (lo, hi) = metrics::mean_nees_bounds(3, n_runs, self.params.nees_confidence);
         let lambda2 = self.params.lambda_m * self.params.lambda_m;
+        // The 95 % ellipse is `e^T P^-1 e < chi2_2(0.95) = 5.991`.
+        let chi2_95 = metrics::chi2_2_quantile(0.95);
 
         // Per (robot, estimator): time series over runs.
         let mut per_robot = Vec::new();
@@ -139,7 +138,7 @@ impl Study for Consistency {
                 let n_samples = tracks.iter().map(|t| t.nees.len()).min().unwrap_or(0);
                 let ts = TimeSeries::from_tracks(&tracks, n_samples, lambda2);
                 let inside = ts.mean_nees.iter().filter(|v| **v >= lo && **v <= hi).count();
-                let agg = Agg::from_tracks(&tracks, n_samples, lambda2);
+                let agg = Agg::from_tracks(&tracks, n_samples, lambda2, chi2_95);
                 let li = labels.iter().position(|l| l == label).unwrap_or(0);
                 per_label[li].add(&agg);
                 est_json.insert(
@@ -202,7 +201,7 @@ impl Study for Consistency {
                 for (ri, (_, ests)) in infos.iter().enumerate() {
                     if let Some(ki) = ests.iter().position(|e| e == l) {
                         let t = &r.tracks[ri][ki];
-                        agg.add(&Agg::from_tracks(&[t], t.nees.len(), lambda2));
+                        agg.add(&Agg::from_tracks(&[t], t.nees.len(), lambda2, chi2_95));
                         if let Some(v) = t.sq_err_xy.last() {
                             finals.push(v.sqrt());
                         }
@@ -237,14 +236,14 @@ struct Agg {
 }
 
 impl Agg {
-    fn from_tracks(tracks: &[&Track], n_samples: usize, lambda2: f64) -> Self {
+    fn from_tracks(tracks: &[&Track], n_samples: usize, lambda2: f64, chi2_95: f64) -> Self {
         let mut a = Agg::default();
         for t in tracks {
             for k in 0..n_samples {
                 a.n += 1;
                 a.sq_err += t.sq_err_xy[k];
                 a.nees += t.nees[k];
-                a.in95 += usize::from(t.nees_xy[k] < CHI2_2DOF_95);
+                a.in95 += usize::from(t.nees_xy[k] < chi2_95);
                 a.in_lambda += usize::from(t.sq_err_xy[k] < lambda2);
                 a.prob_pred += t.prob_pred[k];
             }
