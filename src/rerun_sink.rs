@@ -446,6 +446,10 @@ impl Drop for RerunSink {
 }
 
 impl Sink for RerunSink {
+    fn wants_planned_paths(&self) -> bool {
+        true
+    }
+
     fn begin_run(&mut self, run: usize, world: &World, robots: &[RobotInfo]) {
         if run != 0 || !matches!(self.phase, Phase::Waiting) {
             return;

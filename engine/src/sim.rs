@@ -391,8 +391,9 @@ impl Simulation {
                 name: rc.name.clone(),
                 body: rc.body.kind(),
                 radius_m,
-                // Built when a run begins (see `run_until`): at 10 000 robots keeping them costs
-                // ~110 MB and, measured, 20 % of the run time through scattered heap blocks.
+                // Built when a run begins and only for sinks that want them (see `run_until`):
+                // at 10 000 robots keeping them costs ~110 MB and, measured, 20 % of the run
+                // time through scattered heap blocks.
                 planned_path: Vec::new(),
                 estimators: labels.clone(),
             });
@@ -463,8 +464,8 @@ impl Simulation {
         &self.world
     }
 
-    /// Static facts about every robot (`planned_path` is empty here: it is computed for the
-    /// sink's `begin_run` only; see [`Simulation::planned_path`]).
+    /// Static facts about every robot (`planned_path` is empty here: it is computed for a
+    /// sink's `begin_run` when the sink asks for it; see [`Simulation::planned_path`]).
     pub fn robot_infos(&self) -> &[RobotInfo] {
         &self.infos
     }
@@ -507,13 +508,17 @@ impl Simulation {
     ) -> Result<RunReport, EngineError> {
         if !self.started {
             self.started = true;
-            let infos: Vec<RobotInfo> = self
-                .infos
-                .iter()
-                .zip(&self.robots)
-                .map(|(info, r)| RobotInfo { planned_path: r.drive.planned_path(), ..info.clone() })
-                .collect();
-            sink.begin_run(run_index, &self.world, &infos);
+            if sink.wants_planned_paths() {
+                let infos: Vec<RobotInfo> = self
+                    .infos
+                    .iter()
+                    .zip(&self.robots)
+                    .map(|(info, r)| RobotInfo { planned_path: r.drive.planned_path(), ..info.clone() })
+                    .collect();
+                sink.begin_run(run_index, &self.world, &infos);
+            } else {
+                sink.begin_run(run_index, &self.world, &self.infos);
+            }
         }
         while !self.ended {
             match self.queue.peek_time() {
@@ -630,7 +635,7 @@ impl Simulation {
             }
             None
         };
-        let failure = for_each_chunk(&mut self.robots, self.cfg.threads, work);
+        let failure = for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_ODOMETRY, work);
         if let Some((i, estimator, source)) = failure {
             return Err(EngineError::Estimator { robot: self.robots[i].name.clone(), estimator, time: t, source });
         }
@@ -653,7 +658,7 @@ impl Simulation {
             }
             None
         };
-        for_each_chunk(&mut self.robots, self.cfg.threads, work);
+        for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_CONTROL, work);
         let mut finished = Vec::new();
         for (i, r) in self.robots.iter_mut().enumerate() {
             if std::mem::take(&mut r.just_finished) {
@@ -664,17 +669,22 @@ impl Simulation {
     }
 }
 
+/// Spawning the scoped threads of one dispatch costs 0.1-0.6 ms here (measured), so a thread
+/// must get at least ~2 ms of work: ~0.85 us per robot for an encoder sample with a UKF
+/// predict, ~0.15 us per robot for a controller tick.
+const MIN_ROBOTS_PER_THREAD_ODOMETRY: usize = 2048;
+const MIN_ROBOTS_PER_THREAD_CONTROL: usize = 4096;
+
 /// Runs `work(chunk, offset)` over `threads` contiguous chunks of `items` (scoped threads)
 /// and returns the failure of the lowest index, so the outcome does not depend on the
 /// thread count.
 fn for_each_chunk<T: Send, R: Send>(
     items: &mut [T],
     threads: usize,
+    min_per_thread: usize,
     work: impl Fn(&mut [T], usize) -> Option<R> + Sync,
 ) -> Option<R> {
-    // Below this many items per thread, spawning costs more than it saves.
-    const MIN_PER_THREAD: usize = 256;
-    let threads = threads.min(items.len() / MIN_PER_THREAD).max(1);
+    let threads = threads.min(items.len() / min_per_thread.max(1)).max(1);
     if threads == 1 {
         return work(items, 0);
     }

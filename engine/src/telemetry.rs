@@ -19,7 +19,8 @@ pub struct RobotInfo {
     pub body: &'static str,
     /// Collision radius of the body in metres.
     pub radius_m: f64,
-    /// The path its drive intends to follow (world frame, metres), possibly empty.
+    /// The path its drive intends to follow (world frame, metres); empty unless the sink
+    /// asked for it with [`Sink::wants_planned_paths`].
     pub planned_path: Vec<[f64; 2]>,
     /// Labels of its estimators, in the order their estimates are reported.
     pub estimators: Vec<String>,
@@ -70,6 +71,11 @@ pub enum SimEvent {
 ///
 /// All methods have empty defaults so a sink implements only what it needs.
 pub trait Sink {
+    /// Whether [`RobotInfo::planned_path`] should be filled for `begin_run`. Paths are built
+    /// only on request: at 10 000 robots they take ~110 MB.
+    fn wants_planned_paths(&self) -> bool {
+        false
+    }
     /// Called once before the first event of a run.
     fn begin_run(&mut self, _run: usize, _world: &World, _robots: &[RobotInfo]) {}
     /// Called at every log sample instant, once per robot.
@@ -99,6 +105,9 @@ impl<'a> Tee<'a> {
 }
 
 impl Sink for Tee<'_> {
+    fn wants_planned_paths(&self) -> bool {
+        self.sinks.iter().any(|s| s.wants_planned_paths())
+    }
     fn begin_run(&mut self, run: usize, world: &World, robots: &[RobotInfo]) {
         for s in &mut self.sinks {
             s.begin_run(run, world, robots);

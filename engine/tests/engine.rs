@@ -158,10 +158,13 @@ fn run_fleet(threads: usize, n: usize) -> Record {
     let world = arena(None);
     let mut robots = Vec::new();
     for i in 0..n {
-        let (x, y) = (-9.0 + (i % 30) as f64 * 0.6, -9.0 + (i / 30) as f64 * 0.6);
+        let (x, y) = (-9.5 + (i % 64) as f64 * 0.3, -9.5 + (i / 64) as f64 * 0.29);
         let start = Pose::new(x, y, 0.3 * i as f64);
         let drive = Drive::circle(&start, 0.25, 0.05, i % 2 == 0).unwrap();
-        let r = robot(&format!("r{i}"), start, drive, 0.004);
+        let mut r = robot(&format!("r{i}"), start, drive, 0.004);
+        if let Body::Unicycle(u) = &mut r.body {
+            u.track_width_m = 0.2; // radius 0.1 m: 4 200 bodies fit the 20 x 20 m box
+        }
         robots.push(r);
     }
     let mut sim = Simulation::new(world, robots, SimConfig { threads, seed: 7, ..cfg(1.0) }).unwrap();
@@ -172,9 +175,10 @@ fn run_fleet(threads: usize, n: usize) -> Record {
 
 #[test]
 fn within_run_threads_do_not_change_results() {
-    // 600 robots: enough for the engine to split per-robot work over 2 threads.
-    let a = run_fleet(1, 600);
-    let b = run_fleet(2, 600);
+    // 4 200 robots (0.05 m/s circles of 0.25 m on a 0.3 m grid, so they also collide): enough
+    // for the engine to split encoder samples and control over 2 threads.
+    let a = run_fleet(1, 4200);
+    let b = run_fleet(2, 4200);
     assert_eq!(a.samples.len(), b.samples.len());
     for (x, y) in a.samples.iter().zip(&b.samples) {
         assert_eq!(format!("{x:?}"), format!("{y:?}"), "bitwise identical samples");
