@@ -229,6 +229,11 @@ impl LoadedExperiment {
         if overrides.runs == Some(0) {
             return Err(InputError::field("--runs", "must be at least 1"));
         }
+        if let Some(r) = overrides.runs
+            && r > MAX_RUNS
+        {
+            return Err(InputError::field("--runs", format!("must be at most {MAX_RUNS}, got {r}")));
+        }
         self.overrides = overrides;
         Ok(self)
     }
@@ -277,6 +282,20 @@ fn check_file_name(field: &str, name: &str) -> Result<(), InputError> {
     Ok(())
 }
 
+/// The shortest period of any event (0.1 ms): shorter ones would make a run of minutes take
+/// days without changing any result of the thesis's models.
+const MIN_PERIOD_S: f64 = 1e-4;
+/// Most Monte Carlo runs of one experiment (shard a larger campaign).
+const MAX_RUNS: usize = 1_000_000;
+
+fn rate(field: &str, hz: f64) -> Result<(), InputError> {
+    positive(field, hz)?;
+    if hz > 1.0 / MIN_PERIOD_S {
+        return Err(InputError::field(field, format!("must be at most 10 kHz, got {hz}")));
+    }
+    Ok(())
+}
+
 fn positive(field: &str, v: f64) -> Result<(), InputError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -308,13 +327,22 @@ impl Experiment {
         }
         positive("duration_s", self.duration_s)?;
         positive("physics_tick_s", self.physics_tick_s)?;
-        if self.physics_tick_s > 0.1 {
+        if !(MIN_PERIOD_S..=0.1).contains(&self.physics_tick_s) {
             return Err(InputError::field(
                 "physics_tick_s",
-                format!("must be at most 0.1 s for stable contacts, got {}", self.physics_tick_s),
+                format!(
+                    "must be between 0.1 ms and 0.1 s (stable contacts, bounded run time), got {}",
+                    self.physics_tick_s
+                ),
             ));
         }
         positive("log_period_s", self.log_period_s)?;
+        if self.log_period_s < 1e-3 {
+            return Err(InputError::field("log_period_s", format!("must be at least 1 ms, got {}", self.log_period_s)));
+        }
+        if self.runs > MAX_RUNS {
+            return Err(InputError::field("runs", format!("must be at most {MAX_RUNS}, got {}", self.runs)));
+        }
         if self.robots.is_empty() {
             return Err(InputError::field("robots", "must list at least one robot"));
         }
@@ -362,9 +390,9 @@ impl Experiment {
             non_negative(&f("initial_sigma.y_m"), r.initial_sigma.y_m)?;
             non_negative(&f("initial_sigma.theta_rad"), r.initial_sigma.theta_rad)?;
             if let Some(hz) = r.odometry_rate_hz {
-                positive(&f("odometry_rate_hz"), hz)?;
+                rate(&f("odometry_rate_hz"), hz)?;
             }
-            positive(&f("control_rate_hz"), r.control_rate_hz)?;
+            rate(&f("control_rate_hz"), r.control_rate_hz)?;
         }
         match &self.study {
             Study::Consistency(p) => {
@@ -381,6 +409,11 @@ impl Experiment {
             && r == 0
         {
             return Err(InputError::field("quick.runs", "must be at least 1"));
+        }
+        if let Some(r) = self.quick.runs
+            && r > MAX_RUNS
+        {
+            return Err(InputError::field("quick.runs", format!("must be at most {MAX_RUNS}, got {r}")));
         }
         if let Some(d) = self.quick.duration_s {
             positive("quick.duration_s", d)?;
