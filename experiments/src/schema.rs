@@ -145,6 +145,14 @@ impl Study {
             Study::Consistency(_) => "consistency",
         }
     }
+
+    /// True when the study scores estimates against the truth at every log sample (which
+    /// then must fall on encoder samples).
+    pub fn compares_estimates_at_log_samples(&self) -> bool {
+        match self {
+            Study::Consistency(_) => true,
+        }
+    }
 }
 
 /// Parameters of the consistency study.

@@ -135,6 +135,24 @@ impl Prepared {
                 }
             }
         }
+        let log_ns = secs_to_ns("log_period_s", experiment.log_period_s)?;
+        if experiment.study.compares_estimates_at_log_samples() {
+            for (i, r) in robots.iter().enumerate() {
+                // Between encoder samples an estimate is as old as the last sample while the
+                // truth moves on: comparing the two would count that motion as estimation error.
+                if log_ns % r.odometry_period_ns != 0 {
+                    return Err(InputError::field(
+                        format!("robots[{i}].odometry_rate_hz"),
+                        format!(
+                            "the consistency study compares estimate and truth at every log sample, so log_period_s ({} s) \
+                             must be a multiple of this robot's encoder period ({} s)",
+                            experiment.log_period_s,
+                            r.odometry_period_ns as f64 / 1e9
+                        ),
+                    ));
+                }
+            }
+        }
         secs_to_ns("duration_s", experiment.duration_s)?;
         secs_to_ns("physics_tick_s", experiment.physics_tick_s)?;
         secs_to_ns("log_period_s", experiment.log_period_s)?;

@@ -93,6 +93,22 @@ fn arc_step_with_chord(pose: &Pose, chord_m: f64, gamma_rad: f64) -> Pose {
     Pose::new(pose.x_m + chord_m * cos_phi, pose.y_m + chord_m * sin_phi, pose.theta_rad + gamma_rad)
 }
 
+/// Jacobians of [`arc_step`]: `I + dG/dp`, and the columns `dG/ds`, `dG/dgamma`.
+fn arc_jacobians(pose: &Pose, s_m: f64, gamma_rad: f64) -> (Matrix3<f64>, [f64; 3], [f64; 3]) {
+    let half = 0.5 * gamma_rad;
+    let (sin_phi, cos_phi) = (pose.theta_rad + half).sin_cos();
+    let sc = sinc(half);
+    let chord = s_m * sc;
+    let mut a = Matrix3::identity();
+    a[(0, 2)] = -chord * sin_phi;
+    a[(1, 2)] = chord * cos_phi;
+    // d chord / d gamma = s * sinc'(gamma/2) / 2; d phi / d gamma = 1/2.
+    let dchord = 0.5 * s_m * sinc_prime(half);
+    let d_ds = [sc * cos_phi, sc * sin_phi, 0.0];
+    let d_dgamma = [dchord * cos_phi - 0.5 * chord * sin_phi, dchord * sin_phi + 0.5 * chord * cos_phi, 1.0];
+    (a, d_ds, d_dgamma)
+}
+
 /// The arc `(s, gamma)` of an exact-arc motion from `from` to `to` (the inverse of
 /// [`arc_step`]). The sign of `s` is forward when the chord points ahead of the mid-arc
 /// heading.
@@ -173,18 +189,7 @@ impl Unicycle {
     fn jacobians(&self, pose: &Pose, input: &OdometryInput) -> (Matrix3<f64>, Matrix3x2<f64>) {
         let (l, r) = self.wheel_displacements(input);
         let (s, gamma) = self.arc(l, r);
-        let half = 0.5 * gamma;
-        let phi = pose.theta_rad + half;
-        let (sin_phi, cos_phi) = phi.sin_cos();
-        let sc = sinc(half);
-        let chord = s * sc;
-        let mut a = Matrix3::identity();
-        a[(0, 2)] = -chord * sin_phi;
-        a[(1, 2)] = chord * cos_phi;
-        // d chord / d gamma = s * sinc'(gamma/2) / 2; d phi / d gamma = 1/2.
-        let dchord = 0.5 * s * sinc_prime(half);
-        let d_ds = [sc * cos_phi, sc * sin_phi, 0.0];
-        let d_dgamma = [dchord * cos_phi - 0.5 * chord * sin_phi, dchord * sin_phi + 0.5 * chord * cos_phi, 1.0];
+        let (a, d_ds, d_dgamma) = arc_jacobians(pose, s, gamma);
         let inv_b = 1.0 / self.track_width_m;
         let mut b = Matrix3x2::zeros();
         for i in 0..3 {
@@ -339,19 +344,22 @@ impl FriWalk {
         }
     }
 
+    /// Model (4.2) integrated exactly: `(v, omega)` held over `dt` moves the walker along an
+    /// arc of length `v dt` turning by `omega dt`. The thesis writes (4.2) with the heading at
+    /// the start of the step (forward Euler); at `t_s = 0.2 s` and walking turn rates that
+    /// puts each step up to ~1 cm sideways of the arc the walker really drove, a systematic
+    /// error far above the noise `E` (it made the filters' NEES ~500 on recorded pedestrian
+    /// paths). The exact arc is (4.2) to first order in `omega dt`.
     fn propagate(&self, pose: &Pose, input: &OdometryInput) -> Pose {
         let (v, w, dt) = self.velocities(input);
-        let (s, c) = pose.theta_rad.sin_cos();
-        Pose::new(pose.x_m + v * dt * c, pose.y_m + v * dt * s, pose.theta_rad + w * dt)
+        arc_step(pose, v * dt, w * dt)
     }
 
     fn jacobians(&self, pose: &Pose, input: &OdometryInput) -> (Matrix3<f64>, Matrix3x2<f64>) {
-        let (v, _, dt) = self.velocities(input);
-        let (s, c) = pose.theta_rad.sin_cos();
-        let mut a = Matrix3::identity();
-        a[(0, 2)] = -v * dt * s;
-        a[(1, 2)] = v * dt * c;
-        let b = Matrix3x2::new(dt * c, 0.0, dt * s, 0.0, 0.0, dt);
+        let (v, w, dt) = self.velocities(input);
+        let (a, d_ds, d_dgamma) = arc_jacobians(pose, v * dt, w * dt);
+        // s = v dt, gamma = omega dt.
+        let b = Matrix3x2::new(d_ds[0] * dt, d_dgamma[0] * dt, d_ds[1] * dt, d_dgamma[1] * dt, 0.0, dt);
         (a, b)
     }
 
@@ -364,13 +372,16 @@ impl FriWalk {
         if dt > 0.0 { self.e_matrix() * (self.odometry_period_s / dt) } else { Matrix2::from_element(f64::INFINITY) }
     }
 
-    /// `B E B^T` with the `t_s / dt` scaling folded in, so `dt = 0` gives zero (not `0 * inf`).
+    /// `B E B^T` with the `t_s / dt` scaling of `E` folded into `B` (`B / dt` has finite
+    /// entries), so `dt = 0` gives zero rather than `0 * inf`.
     fn process_noise(&self, pose: &Pose, input: &OdometryInput) -> Matrix3<f64> {
         let (_, _, dt) = self.velocities(input);
-        let (s, c) = pose.theta_rad.sin_cos();
-        let k = dt * self.odometry_period_s;
-        let (vv, vw, ww) = (self.sigma_v2_m2ps2, self.sigma_v_omega, self.sigma_omega2_rad2ps2);
-        Matrix3::new(c * c * vv, c * s * vv, c * vw, c * s * vv, s * s * vv, s * vw, c * vw, s * vw, ww) * k
+        if dt <= 0.0 {
+            return Matrix3::zeros();
+        }
+        let (_, b) = self.jacobians(pose, input);
+        let b_per_s = b / dt;
+        b_per_s * self.e_matrix() * b_per_s.transpose() * (dt * self.odometry_period_s)
     }
 
     fn sample_reading<R: rand::Rng + ?Sized>(&self, truth: &OdometryInput, rng: &mut R) -> OdometryInput {
