@@ -23,6 +23,8 @@ pub struct Prepared {
     /// Recorded paths of the world's dataset (EWAP worlds only).
     pub recorded: Vec<RecordedPath>,
     robots: Vec<RobotConfig>,
+    /// The run-wide engine settings (seed, run index and threads are set per run).
+    base_config: SimConfig,
 }
 
 /// An error and its causes, `a: b: c` (the OS reason of an I/O error is a cause).
@@ -153,26 +155,21 @@ impl Prepared {
                 }
             }
         }
-        secs_to_ns("duration_s", experiment.duration_s)?;
-        secs_to_ns("physics_tick_s", experiment.physics_tick_s)?;
-        secs_to_ns("log_period_s", experiment.log_period_s)?;
-        Ok(Self { experiment, loaded: loaded.clone(), quick, world, recorded, robots })
+        let base_config = SimConfig {
+            seed: experiment.seed,
+            run: 0,
+            physics_tick_ns: secs_to_ns("physics_tick_s", experiment.physics_tick_s)?,
+            log_period_ns: log_ns,
+            duration_ns: secs_to_ns("duration_s", experiment.duration_s)?,
+            stop_when_drives_finish: false,
+            threads: 1,
+        };
+        Ok(Self { experiment, loaded: loaded.clone(), quick, world, recorded, robots, base_config })
     }
 
     /// The engine configuration of Monte Carlo run `run`.
     pub fn sim_config(&self, run: usize, threads: usize) -> SimConfig {
-        let e = &self.experiment;
-        // Conversions were checked in `build`.
-        let ns = |s: f64| locus_engine::SimTime::from_secs_f64(s).map(|t| t.as_nanos()).unwrap_or(1);
-        SimConfig {
-            seed: e.seed,
-            run: run as u64,
-            physics_tick_ns: ns(e.physics_tick_s),
-            log_period_ns: ns(e.log_period_s),
-            duration_ns: ns(e.duration_s),
-            stop_when_drives_finish: false,
-            threads,
-        }
+        SimConfig { run: run as u64, threads, ..self.base_config.clone() }
     }
 
     /// The robots as the engine takes them.

@@ -191,10 +191,8 @@ impl Study for Consistency {
             }
         }
         let mut csv = Csv::new(&header);
-        let run_offset = 0;
         for (i, r) in runs.iter().enumerate() {
-            let mut row =
-                vec![(run_offset + i).to_string(), fmt_f64(r.end_time_s), r.contacts.iter().sum::<u64>().to_string()];
+            let mut row = vec![i.to_string(), fmt_f64(r.end_time_s), r.contacts.iter().sum::<u64>().to_string()];
             for l in &labels {
                 let mut agg = Agg::default();
                 let mut finals = Vec::new();
