@@ -177,13 +177,19 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let out = args.out.clone().unwrap_or_else(|| batch::default_out_dir(&prepared.experiment.name));
 
     #[cfg(feature = "rerun")]
-    let mut rerun = match (&args.rrd, args.rerun) {
+    let rerun = match (&args.rrd, args.rerun) {
         (Some(p), _) => {
             Some(rerun_sink::RerunSink::to_file(p).with_context(|| format!("cannot record to {}", p.display()))?)
         }
         (None, true) => Some(rerun_sink::RerunSink::spawn_or_connect()?),
         _ => None,
     };
+    // The recording plots the probability of the guarantee the study scores.
+    #[cfg(feature = "rerun")]
+    let mut rerun = rerun.map(|sink| match &prepared.experiment.study {
+        locus_experiments::schema::Study::Tracking(p) => sink.with_guarantee_radius(p.lambda_m),
+        locus_experiments::schema::Study::Consistency(p) => sink.with_guarantee_radius(p.lambda_m),
+    });
     #[cfg(not(feature = "rerun"))]
     if args.rrd.is_some() || args.rerun {
         return Err(Error::from(InputError::msg(

@@ -16,23 +16,27 @@
 //! | `world/robots/<robot>/estimate/<label>/pose` | Points2D + Arrows2D | each sample |
 //! | `world/robots/<robot>/estimate/<label>/cov95` | LineStrips2D: 95 % ellipse of (x, y) | each sample |
 //! | `world/robots/<robot>/events` | Points2D: where this robot's events happened so far | per event |
+//! | `world/robots/<robot>/uwb/links` | LineStrips2D: anchor–tag links of the last 0.1 s (green: range arrived, red: lost) | per exchange, cleared at a sample |
 //! | `plots/<robot>/<label>/position_error_m` | Scalars: `‖ê_xy − p_xy‖` | each sample |
 //! | `plots/<robot>/<label>/u_p_m` | Scalars: `u_p = sqrt(max eig P_xy)` (thesis 4.5) | each sample |
+//! | `plots/<robot>/<label>/guarantee_probability` | Scalars: `Pr[‖e_xy‖ < lambda]` (thesis 6.13), first estimator only, when a radius is set | each sample |
+//! | `plots/<robot>/uwb/ranges_fused` | Scalars (points): ranges a UWB round delivered | per round |
 //! | `plots/<robot>/command/{v_mps,omega_radps}` | Scalars: the commanded speeds | each sample |
-//! | `events` | TextLog | per event |
+//! | `events` | TextLog: contacts, finishes, ranging requests, rounds that delivered nothing | per event |
 //!
-//! Adding a sensor event (a UWB ranging link anchor–tag, a landmark detection) is one new arm
-//! in [`RerunSink::log_event`]: it gets the robot's [`RobotTrack`] (name, colour, last
-//! position, [`RobotTrack::entity`] for new sub-entities such as
-//! `world/robots/<robot>/uwb/links`); static facts it needs from the world (anchor positions
-//! for a ranging link) go into [`RunState`] when the run begins.
+//! Adding a sensor event (a landmark detection, ...) is one new arm in
+//! [`RerunSink::log_event`]: it gets the robot's [`RobotTrack`] (name, colour, last
+//! position, [`RobotTrack::entity`] for new sub-entities); static facts it needs from the
+//! world go into [`RunState`] when the run begins.
 
 use std::net::{Ipv4Addr, SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, anyhow, bail};
-use rerun::archetypes::{Arrows2D, Boxes2D, LineStrips2D, Points2D, Scalars, SeriesLines, TextLog, Transform3D};
+use rerun::archetypes::{
+    Arrows2D, Boxes2D, LineStrips2D, Points2D, Scalars, SeriesLines, SeriesPoints, TextLog, Transform3D,
+};
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, ContainerLike, Horizontal, Spatial2DView, Tabs, TextLogView, TimeSeriesView,
     Vertical,
@@ -86,6 +90,13 @@ const PATH_MAX_POINTS: usize = 2048;
 /// Event markers kept per robot (the oldest are dropped first).
 const MAX_MARKERS: usize = 256;
 
+/// How long a UWB anchor–tag link stays drawn. An SS-TWR exchange takes about a millisecond,
+/// so one round's links (one per anchor) show together; 0.1 s makes them flash at the
+/// fusion rather than pile up into a fan over the whole run. Links go away at the robot's
+/// first log sample at least this long after the exchange (the viewer shows an entity's
+/// latest value, so only a new log can remove them).
+const LINK_FLASH_NS: u64 = 100_000_000;
+
 /// How long to wait for a TCP answer from an already running viewer.
 const VIEWER_PROBE_TIMEOUT: Duration = Duration::from_millis(300);
 
@@ -103,12 +114,18 @@ const ELLIPSE_RADIUS_M: f32 = 0.008;
 const ARROW_RADIUS_M: f32 = 0.012;
 const ANCHOR_RADIUS_M: f32 = 0.08;
 const MARKER_RADIUS_M: f32 = 0.06;
+const LINK_RADIUS_M: f32 = 0.01;
 
 const WALL_COLOR: [u8; 4] = [200, 200, 200, 255];
 const BOUNDS_COLOR: [u8; 4] = [110, 110, 110, 255];
 const ANCHOR_COLOR: [u8; 4] = [255, 200, 0, 255];
 const CONTACT_COLOR: [u8; 4] = [230, 40, 40, 255];
 const FINISHED_COLOR: [u8; 4] = [60, 200, 90, 255];
+const REQUEST_COLOR: [u8; 4] = [0, 170, 255, 255];
+/// A link whose range arrived.
+const LINK_OK_COLOR: [u8; 4] = [40, 210, 80, 255];
+/// A link whose frame was lost.
+const LINK_LOST_COLOR: [u8; 4] = [235, 50, 50, 255];
 
 /// Tableau 10: distinct robot colours on dark and light backgrounds.
 const PALETTE: [[u8; 3]; 10] = [
@@ -152,6 +169,8 @@ struct RunState {
     robots: Vec<Option<RobotTrack>>,
     /// The latest instant anything was logged at.
     last_time: SimTime,
+    /// Radius `lambda` of the plotted guarantee `Pr[‖e_xy‖ < lambda]`, m (`None`: not plotted).
+    guarantee_radius_m: Option<f64>,
 }
 
 /// Per-robot entity paths, styling and accumulated state.
@@ -176,6 +195,12 @@ struct RobotTrack {
     /// The last logged true position, where events are marked.
     last_position: Option<[f32; 2]>,
     markers: Vec<Marker>,
+    /// `world/robots/<robot>/uwb/links`.
+    uwb_links: EntityPath,
+    /// `plots/<robot>/uwb/ranges_fused`.
+    ranges_fused: EntityPath,
+    /// The links drawn now (exchanges of the last [`LINK_FLASH_NS`]), oldest first.
+    links: Vec<Link>,
 }
 
 impl RobotTrack {
@@ -193,7 +218,45 @@ struct EstimatorTrack {
     cov95: EntityPath,
     error: EntityPath,
     u_p: EntityPath,
+    /// `plots/<robot>/<label>/guarantee_probability` (logged for the first estimator only).
+    guarantee: EntityPath,
     color: [u8; 4],
+}
+
+/// One UWB two-way ranging exchange, drawn from the anchor to the tag.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Link {
+    /// When the exchange ended.
+    t: SimTime,
+    anchor: [f32; 2],
+    tag: [f32; 2],
+    /// A range arrived (otherwise a frame was lost).
+    arrived: bool,
+}
+
+impl RobotTrack {
+    /// Drops the links older than [`LINK_FLASH_NS`] at `t`; true when any was dropped.
+    fn expire_links(&mut self, t: SimTime) -> bool {
+        let before = self.links.len();
+        self.links.retain(|l| t.as_nanos().saturating_sub(l.t.as_nanos()) < LINK_FLASH_NS);
+        self.links.len() != before
+    }
+
+    /// Logs the links drawn now; an empty set clears the entity.
+    fn log_links(&self, rec: &RecordingStream) -> Result<(), String> {
+        let result = if self.links.is_empty() {
+            rec.log(self.uwb_links.clone(), &LineStrips2D::clear_fields())
+        } else {
+            let color = |l: &Link| if l.arrived { LINK_OK_COLOR } else { LINK_LOST_COLOR };
+            rec.log(
+                self.uwb_links.clone(),
+                &LineStrips2D::new(self.links.iter().map(|l| [l.anchor, l.tag]))
+                    .with_colors(self.links.iter().map(color))
+                    .with_radii([LINK_RADIUS_M]),
+            )
+        };
+        result.map_err(|e| e.to_string())
+    }
 }
 
 /// The true path driven so far, thinned.
@@ -272,6 +335,8 @@ pub struct RerunSink {
     target: Target,
     phase: Phase,
     first_error: Option<String>,
+    /// See [`RerunSink::with_guarantee_radius`].
+    guarantee_radius_m: Option<f64>,
 }
 
 impl std::fmt::Debug for RerunSink {
@@ -355,7 +420,17 @@ impl RerunSink {
         // Simulated time is the only clock of a recording: no wall-clock or tick timelines.
         rec.set_log_time_enabled(false);
         rec.set_log_tick_enabled(false);
-        Self { rec: Some(rec), target, phase: Phase::Waiting, first_error: None }
+        Self { rec: Some(rec), target, phase: Phase::Waiting, first_error: None, guarantee_radius_m: None }
+    }
+
+    /// Also plots, at every log sample, the probability `Pr[‖e_xy‖ < lambda_m]` that the
+    /// first estimator's position error is within `lambda_m` metres, computed from its
+    /// covariance (thesis (6.13), [`metrics::prob_within_radius`]) as
+    /// `plots/<robot>/<label>/guarantee_probability`. Takes effect for runs that begin after
+    /// the call; a `lambda_m` that is not a positive finite number plots nothing.
+    pub fn with_guarantee_radius(mut self, lambda_m: f64) -> Self {
+        self.guarantee_radius_m = (lambda_m.is_finite() && lambda_m > 0.0).then_some(lambda_m);
+        self
     }
 
     /// Flushes everything and closes the recording: for a file, writes its footer and renames
@@ -391,6 +466,9 @@ impl RerunSink {
 
     /// Logs one event (the place to add new [`SimEvent`] variants).
     fn log_event(rec: &RecordingStream, state: &mut RunState, t: SimTime, event: &SimEvent) -> Result<(), String> {
+        let err = |e: rerun::RecordingStreamError| e.to_string();
+        state.last_time = state.last_time.max(t);
+        set_time(rec, t);
         let name = |i: usize| state.robot_name(i);
         let note = match event {
             SimEvent::Contact { robot, other_robot } => EventNote {
@@ -408,10 +486,50 @@ impl RerunSink {
                 text: format!("{} reached the end of its path", name(*robot)),
                 marker: Some(("finished", FINISHED_COLOR)),
             },
+            SimEvent::RangingRequested { robot } => EventNote {
+                robot: *robot,
+                level: TextLogLevel::INFO,
+                text: format!("{} requests a UWB ranging round", name(*robot)),
+                marker: Some(("uwb", REQUEST_COLOR)),
+            },
+            SimEvent::Ranging { robot, anchor_position, tag_position, range_m, .. } => {
+                let Some(track) = state.robots.get_mut(*robot).and_then(Option::as_mut) else {
+                    return Ok(());
+                };
+                if !anchor_position.iter().chain(tag_position).all(|v| v.is_finite()) {
+                    return Ok(());
+                }
+                track.expire_links(t);
+                track.links.push(Link {
+                    t,
+                    anchor: to_f32(*anchor_position),
+                    tag: to_f32(*tag_position),
+                    arrived: range_m.is_some(),
+                });
+                return track.log_links(rec);
+            }
+            SimEvent::RangingDone { robot, requested, asked, ranges, .. } => {
+                let Some(track) = state.robots.get(*robot).and_then(Option::as_ref) else {
+                    return Ok(());
+                };
+                rec.log(track.ranges_fused.clone(), &Scalars::single(*ranges as f64)).map_err(err)?;
+                if *ranges > 0 {
+                    // Rounds that delivered show in the plot; only a wasted round is news.
+                    return Ok(());
+                }
+                let waited_ms = t.as_nanos().saturating_sub(requested.as_nanos()) as f64 * 1e-6;
+                EventNote {
+                    robot: *robot,
+                    level: TextLogLevel::WARN,
+                    text: format!(
+                        "{}: UWB round got no range from the {asked} anchors asked ({waited_ms:.1} ms after the request); nothing fused",
+                        track.name
+                    ),
+                    marker: None,
+                }
+            }
         };
-        state.last_time = state.last_time.max(t);
-        set_time(rec, t);
-        rec.log("events", &TextLog::new(note.text).with_level(note.level)).map_err(|e| e.to_string())?;
+        rec.log("events", &TextLog::new(note.text).with_level(note.level)).map_err(err)?;
         let Some((label, color)) = note.marker else {
             return Ok(());
         };
@@ -429,7 +547,7 @@ impl RerunSink {
             .with_labels(track.markers.iter().map(|m| m.label))
             .with_colors(track.markers.iter().map(|m| m.color))
             .with_radii([MARKER_RADIUS_M]);
-        rec.log(track.events.clone(), &markers).map_err(|e| e.to_string())
+        rec.log(track.events.clone(), &markers).map_err(err)
     }
 }
 
@@ -455,7 +573,7 @@ impl Sink for RerunSink {
             return;
         }
         let Some(rec) = &self.rec else { return };
-        let state = RunState::new(robots);
+        let state = RunState::new(robots, self.guarantee_radius_m);
         let result = log_static(rec, world, robots, &state);
         note(&mut self.first_error, result);
         self.phase = Phase::Recording(state);
@@ -491,13 +609,13 @@ impl Sink for RerunSink {
 }
 
 impl RunState {
-    fn new(robots: &[RobotInfo]) -> Self {
+    fn new(robots: &[RobotInfo], guarantee_radius_m: Option<f64>) -> Self {
         let len = robots.iter().map(|r| r.index + 1).max().unwrap_or(0);
         let mut tracks: Vec<Option<RobotTrack>> = (0..len).map(|_| None).collect();
         for info in robots {
             tracks[info.index] = Some(RobotTrack::new(info));
         }
-        Self { robots: tracks, last_time: SimTime::ZERO }
+        Self { robots: tracks, last_time: SimTime::ZERO, guarantee_radius_m }
     }
 
     fn robot_name(&self, i: usize) -> String {
@@ -528,8 +646,12 @@ impl RobotTrack {
             trail: Trail::default(),
             last_position: None,
             markers: Vec::new(),
+            uwb_links: EntityPath::root(),
+            ranges_fused: path_of(&["plots", &info.name, "uwb", "ranges_fused"]),
+            links: Vec::new(),
             base,
         };
+        track.uwb_links = track.entity(&["uwb", "links"]);
         track.true_pose = track.entity(&["true_pose"]);
         track.path = track.entity(&["path"]);
         track.events = track.entity(&["events"]);
@@ -542,6 +664,7 @@ impl RobotTrack {
                 cov95: track.entity(&["estimate", label, "cov95"]),
                 error: path_of(&["plots", &info.name, label, "position_error_m"]),
                 u_p: path_of(&["plots", &info.name, label, "u_p_m"]),
+                guarantee: path_of(&["plots", &info.name, label, "guarantee_probability"]),
                 color: estimator_color(rgb, k),
             })
             .collect();
@@ -661,6 +784,25 @@ fn log_static(rec: &RecordingStream, world: &World, robots: &[RobotInfo], state:
             rec.log_static(est.error.clone(), &series("‖e_xy‖ (m)", est.color, 1.5)).map_err(err)?;
             rec.log_static(est.u_p.clone(), &series("u_p (m)", band, 4.0)).map_err(err)?;
         }
+        if let (Some(lambda_m), Some(label), Some(est)) =
+            (state.guarantee_radius_m, info.estimators.first(), track.estimators.first())
+        {
+            rec.log_static(
+                est.guarantee.clone(),
+                &SeriesLines::new()
+                    .with_names([format!("{label}: Pr[‖e_xy‖ < {lambda_m} m]")])
+                    .with_colors([est.color])
+                    .with_widths([1.5]),
+            )
+            .map_err(err)?;
+        }
+        if !world.anchors().is_empty() {
+            rec.log_static(
+                track.ranges_fused.clone(),
+                &SeriesPoints::new().with_names(["UWB ranges fused"]).with_colors([track.color]),
+            )
+            .map_err(err)?;
+        }
         rec.log_static(track.command_v.clone(), &SeriesLines::new().with_names(["v (m/s)"]).with_colors([track.color]))
             .map_err(err)?;
         rec.log_static(
@@ -672,22 +814,51 @@ fn log_static(rec: &RecordingStream, world: &World, robots: &[RobotInfo], state:
         .map_err(err)?;
     }
 
-    layout(robots).send(rec, BlueprintActivation { make_active: true, make_default: true }).map_err(err)
+    layout(robots, state.guarantee_radius_m.is_some(), !world.anchors().is_empty())
+        .send(rec, BlueprintActivation { make_active: true, make_default: true })
+        .map_err(err)
 }
 
-/// The default viewer layout: the world on the left; on the right one plot per robot (its
-/// estimators' error against their `u_p`), the commanded speeds, and the event log.
-fn layout(robots: &[RobotInfo]) -> Blueprint {
+/// The default viewer layout: the world on the left; on the right one tab per robot (its
+/// estimators' error against their `u_p`; below, when plotted, the guarantee probability and
+/// the ranges each UWB round fused, each on its own axis since their scales differ), the
+/// commanded speeds, and the event log.
+fn layout(robots: &[RobotInfo], guarantee: bool, uwb: bool) -> Blueprint {
     // Origin `/`, not `world`: the y-mirroring transform sits on `world` and applies only
     // to views that look at `world` from above it.
     let world = Spatial2DView::new("world").with_origin(EntityPath::root()).with_contents(["+ /world/**"]);
     let mut plots: Vec<ContainerLike> = robots
         .iter()
         .map(|r| {
-            TimeSeriesView::new(r.name.clone())
-                .with_origin(path_of(&["plots", &r.name]))
-                .with_contents(["+ $origin/**", "- $origin/command/**"])
-                .into()
+            let origin = path_of(&["plots", &r.name]);
+            let probability = r
+                .estimators
+                .first()
+                .filter(|_| guarantee)
+                .map(|label| path_of(&["plots", &r.name, label, "guarantee_probability"]).to_string());
+            let mut errors =
+                vec!["+ $origin/**".to_owned(), "- $origin/command/**".to_owned(), "- $origin/uwb/**".to_owned()];
+            errors.extend(probability.iter().map(|p| format!("- {p}")));
+            let errors =
+                TimeSeriesView::new(format!("{}: error (m)", r.name)).with_origin(origin.clone()).with_contents(errors);
+            let mut views: Vec<ContainerLike> = vec![errors.into()];
+            if let Some(p) = &probability {
+                let view = TimeSeriesView::new(format!("{}: Pr[‖e_xy‖ < lambda]", r.name))
+                    .with_origin(origin.clone())
+                    .with_contents([format!("+ {p}")]);
+                views.push(view.into());
+            }
+            if uwb {
+                let view = TimeSeriesView::new(format!("{}: UWB ranges fused", r.name))
+                    .with_origin(origin.clone())
+                    .with_contents(["+ $origin/uwb/**"]);
+                views.push(view.into());
+            }
+            if views.len() == 1 {
+                return views.remove(0);
+            }
+            let shares: Vec<f32> = (0..views.len()).map(|k| if k == 0 { 2.0 } else { 1.0 }).collect();
+            Vertical::new(views).with_name(r.name.clone()).with_row_shares(shares).into()
         })
         .collect();
     let commands: Vec<String> =
@@ -724,6 +895,18 @@ fn log_sample(rec: &RecordingStream, state: &mut RunState, t: SimTime, s: &Robot
         )?;
         track.last_position = Some(p);
         track.trail.push(p);
+    }
+    if !track.links.is_empty() && track.expire_links(t) {
+        track.log_links(rec)?;
+    }
+    if let (Some(lambda_m), Some(est), Some(e)) =
+        (state.guarantee_radius_m, s.estimates.first(), track.estimators.first())
+    {
+        let p = metrics::prob_within_radius(&metrics::position_block(&est.covariance), lambda_m);
+        // NaN: a non-finite or indefinite covariance, which has no probability to plot.
+        if p.is_finite() {
+            rec.log(e.guarantee.clone(), &Scalars::single(p)).map_err(err)?;
+        }
     }
     for (est, e) in s.estimates.iter().zip(&track.estimators) {
         let pose = est.pose;
@@ -890,7 +1073,9 @@ mod tests {
             .collect()
     }
 
-    /// Drives a sink through a 2 s run 0 (10 Hz samples, one contact, one finish) and a run 1.
+    /// Drives a sink through a 2 s run 0 (10 Hz samples, one contact, one finish, two UWB
+    /// rounds of robot 0: one at 0.3 s with one range arrived and one lost, one at 1.0 s that
+    /// delivers nothing) and a run 1.
     fn drive(sink: &mut RerunSink) {
         let world = test_world();
         let robots = infos();
@@ -917,6 +1102,32 @@ mod tests {
                 if k == 5 {
                     sink.event(t, &SimEvent::Contact { robot: 0, other_robot: Some(1) });
                 }
+                if k == 3 || k == 10 {
+                    sink.event(t, &SimEvent::RangingRequested { robot: 0 });
+                    let tag = [1.0 + 0.05 * k as f64, 1.0];
+                    let ranges: &[Option<f64>] = if k == 3 { &[Some(2.0), None] } else { &[None] };
+                    for (a, range_m) in ranges.iter().enumerate() {
+                        let te = SimTime(t.as_nanos() + 1_000_000 * (a as u64 + 1));
+                        let anchor_position = world.anchors()[a].position;
+                        let ranging = SimEvent::Ranging {
+                            robot: 0,
+                            anchor: a,
+                            anchor_position,
+                            tag_position: tag,
+                            range_m: *range_m,
+                        };
+                        sink.event(te, &ranging);
+                    }
+                    let done = SimEvent::RangingDone {
+                        robot: 0,
+                        requested: t,
+                        asked: ranges.len(),
+                        ranges: ranges.iter().flatten().count(),
+                        truth: Pose::new(tag[0], tag[1], 0.0),
+                        before: Vec::new(),
+                    };
+                    sink.event(SimTime(t.as_nanos() + 3_000_000), &done);
+                }
             }
             sink.event(SimTime(2_000_000_000), &SimEvent::DriveFinished { robot: 1 });
             sink.end_run(run, SimTime(2_000_000_000));
@@ -934,7 +1145,7 @@ mod tests {
 
     fn recorded() -> BTreeMap<String, EntityInfo> {
         let (rec, storage) = builder().memory().expect("memory stream");
-        let mut sink = RerunSink::from_stream(rec, Target::Memory);
+        let mut sink = RerunSink::from_stream(rec, Target::Memory).with_guarantee_radius(0.2);
         drive(&mut sink);
         sink.finish().expect("finish");
         let mut out: BTreeMap<String, EntityInfo> = BTreeMap::new();
@@ -995,8 +1206,24 @@ mod tests {
             assert_eq!(info.temporal_rows, 21, "{plot}");
             assert!(info.components.contains("SeriesLines:names"), "{plot} has a legend name");
         }
-        assert_eq!(has("/events", "TextLog:text").temporal_rows, 2, "one contact and one finish in run 0");
-        assert!(has("/world/robots/r\\/0/events", "Points2D:positions").temporal_rows == 1);
+        // Contact, finish, two ranging requests and the round that delivered nothing.
+        assert_eq!(has("/events", "TextLog:text").temporal_rows, 5, "events of run 0");
+        assert_eq!(has("/world/robots/r\\/0/events", "Points2D:positions").temporal_rows, 3, "contact, 2 requests");
+        // Round 1: two links (0.301 s, 0.302 s), cleared at the sample at 0.5 s (the one at
+        // 0.4 s is 0.099 s after the first link); round 2: one link, cleared at 1.2 s.
+        let links = has("/world/robots/r\\/0/uwb/links", "LineStrips2D:strips");
+        assert!(links.components.contains("LineStrips2D:colors"));
+        assert_eq!(links.temporal_rows, 5, "3 link logs and 2 clears");
+        assert!(!rec.contains_key("/world/robots/r1/uwb/links"), "robot r1 never ranged");
+        let fused = has("/plots/r\\/0/uwb/ranges_fused", "Scalars:scalars");
+        assert_eq!(fused.temporal_rows, 2, "one value per round");
+        assert!(fused.components.contains("SeriesPoints:names"));
+        for robot in ["r\\/0", "r1"] {
+            let p = has(&format!("/plots/{robot}/ukf/guarantee_probability"), "Scalars:scalars");
+            assert_eq!(p.temporal_rows, 21, "{robot}: one probability per sample");
+            assert!(p.components.contains("SeriesLines:names"));
+            assert!(!rec.contains_key(&format!("/plots/{robot}/nbe/guarantee_probability")), "first estimator only");
+        }
         assert!(has("/world/robots/r1/events", "Points2D:labels").temporal_rows == 1);
         for (entity, info) in &rec {
             assert!(!info.timelines.contains("log_time"), "{entity} carries wall-clock time");
@@ -1088,6 +1315,31 @@ mod tests {
         assert_eq!(position_uncertainty_m([-1e-18, 0.0, -1e-18]), Some(0.0), "round-off negatives clamp to 0");
         assert_eq!(position_uncertainty_m([f64::NAN, 0.0, 1.0]), None);
         assert!(covariance_ellipse([0.0, 0.0], [f64::INFINITY, 0.0, 1.0], CHI2_2DOF_95, 8).is_none());
+    }
+
+    #[test]
+    fn links_last_exactly_the_flash_time() {
+        let mut track = RobotTrack::new(&infos()[0]);
+        assert_eq!(track.uwb_links.to_string(), "/world/robots/r\\/0/uwb/links");
+        let link = |ms: u64| Link { t: SimTime(ms * 1_000_000), anchor: [0.0, 0.0], tag: [1.0, 1.0], arrived: true };
+        track.links = vec![link(1000), link(1050)];
+        assert!(!track.expire_links(SimTime(1_099_999_999)), "both are younger than 0.1 s");
+        assert!(track.expire_links(SimTime(1_100_000_000)), "the first is 0.1 s old");
+        assert_eq!(track.links, vec![link(1050)]);
+        assert!(track.expire_links(SimTime(1_150_000_000)) && track.links.is_empty());
+        assert!(!track.expire_links(SimTime(2_000_000_000)), "nothing left to expire");
+    }
+
+    #[test]
+    fn guarantee_radius_must_be_positive_and_finite() {
+        let sink = |l: f64| {
+            let (rec, _storage) = builder().memory().expect("memory stream");
+            RerunSink::from_stream(rec, Target::Memory).with_guarantee_radius(l).guarantee_radius_m
+        };
+        assert_eq!(sink(0.2), Some(0.2));
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(sink(bad), None, "lambda {bad}");
+        }
     }
 
     #[test]

@@ -1,7 +1,9 @@
-//! End-to-end tests of the `locus` binary's Rerun outputs: `--rrd FILE` writes a recording,
-//! `--rerun` without any viewer fails fast and says which viewer to install.
+//! End-to-end tests of the `locus` binary's Rerun outputs: `--rrd FILE` writes a recording
+//! (of UWB ranging too), `--rerun` without any viewer fails fast and says which viewer to
+//! install.
 #![cfg(feature = "rerun")]
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::net::{Ipv4Addr, SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -65,6 +67,82 @@ fn quick_run_writes_a_rerun_recording() {
         .filter(|p| p.to_string_lossy().contains(".partial"))
         .collect();
     assert!(leftovers.is_empty(), "temporary recording files left behind: {leftovers:?}");
+}
+
+/// What a recording holds per entity path: component names, temporal rows, and every f64
+/// value of its `Scalars:scalars` column.
+#[derive(Default, Debug)]
+struct EntityContents {
+    components: BTreeSet<String>,
+    temporal_rows: usize,
+    scalars: Vec<f64>,
+}
+
+/// Decodes an `.rrd` file (with the SDK's own decoder) into its entities.
+fn read_recording(path: &Path) -> BTreeMap<String, EntityContents> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::{Chunk, LogMsg};
+    let file = std::fs::File::open(path).expect("open the .rrd");
+    let scalars = rerun::archetypes::Scalars::descriptor_scalars().component;
+    let mut out: BTreeMap<String, EntityContents> = BTreeMap::new();
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        let LogMsg::ArrowMsg(store, arrow) = msg.expect("a decodable message") else {
+            continue;
+        };
+        if store.kind() != rerun::StoreKind::Recording {
+            continue; // the blueprint
+        }
+        let chunk = Chunk::from_arrow_msg(&arrow).expect("a decodable chunk");
+        let entry = out.entry(chunk.entity_path().to_string()).or_default();
+        entry.components.extend(chunk.component_descriptors().map(|d| d.component.to_string()));
+        if !chunk.is_static() {
+            entry.temporal_rows += chunk.num_rows();
+        }
+        for values in chunk.iter_slices::<f64>(scalars) {
+            entry.scalars.extend_from_slice(values);
+        }
+    }
+    out
+}
+
+#[test]
+fn uwb_recording_shows_ranging_links_and_the_guarantee_probability() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let rrd = dir.path().join("x.rrd");
+    let mut cmd = locus();
+    cmd.args(["run", "experiments/uwb_straight.ron", "--quick", "--runs", "1", "--rrd"])
+        .arg(&rrd)
+        .arg("--out")
+        .arg(dir.path().join("out"));
+    // Generous: one 20 s run of two robots takes seconds; this only turns a hang into a failure.
+    let out = run_with_limit(cmd, Duration::from_secs(300));
+    assert!(out.status.success(), "locus run --rrd failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    let rec = read_recording(&rrd);
+    let get = |entity: &str| {
+        rec.get(entity).unwrap_or_else(|| panic!("the recording lacks {entity}; it has {:?}", rec.keys()))
+    };
+    // The tracking study records its policies side by side as robots `<policy>_<robot>`.
+    for robot in ["guarantee_r", "periodic_0_2hz_r"] {
+        let links = get(&format!("/world/robots/{robot}/uwb/links"));
+        assert!(links.components.contains("LineStrips2D:strips"), "{robot}: {:?}", links.components);
+        // Both policies range within 20 s (the periodic one every 5 s), and every flash of
+        // links is followed by a clear: at least two logs.
+        assert!(links.temporal_rows >= 2, "{robot}: {} link logs", links.temporal_rows);
+
+        let samples = get(&format!("/world/robots/{robot}/true_pose")).temporal_rows;
+        let p = get(&format!("/plots/{robot}/ukf/guarantee_probability"));
+        assert_eq!(p.temporal_rows, samples, "{robot}: one probability per log sample");
+        assert!(p.scalars.iter().all(|v| (0.0..=1.0).contains(v)), "{robot}: a probability outside [0, 1]");
+        // The robot starts with sigma 0.1 m per axis: Pr[||e|| < 0.2 m] = 1 - exp(-2) ~ 0.86
+        // for a circular Gaussian, well above 0.5 and below 0.99.
+        let first = p.scalars.first().copied().expect("a first probability");
+        assert!((0.5..0.99).contains(&first), "{robot}: Pr at t = 0 is {first}");
+
+        let fused = get(&format!("/plots/{robot}/uwb/ranges_fused"));
+        assert!(fused.temporal_rows >= 1, "{robot}: no ranging round recorded");
+        // Five anchors in the arena: a round fuses at most five ranges.
+        assert!(fused.scalars.iter().all(|n| (0.0..=5.0).contains(n)), "{robot}: {:?}", fused.scalars);
+    }
 }
 
 /// `PATH` without the directories holding a `rerun` executable.

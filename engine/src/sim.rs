@@ -2,14 +2,19 @@
 
 use crate::physics::Physics;
 use crate::queue::{EventQueue, Phase};
+use crate::radio::{Access, Device, Frame, Loss, Medium, RadioConfig, RadioReport, TagStats};
 use crate::rng::{ChaCha8Rng, stream_for};
 use crate::telemetry::{EstimateSample, RobotInfo, RobotSample, SimEvent, Sink};
 use crate::time::SimTime;
 use locus_robots::drives::{Command, Drive};
 use locus_robots::estimators::{Estimator, EstimatorError, EstimatorSpec};
-use locus_robots::kinematics::Body;
+use locus_robots::kinematics::{Body, OdometryInput};
+use locus_robots::triggers::{Trigger, TriggerSpec};
+use locus_sensors::RangeToPoints;
+use locus_sensors::uwb::{Exchange, TwrScheme};
 use locus_worlds::{Pose, World};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{DVector, Matrix3, Vector3};
+use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 use std::collections::BTreeSet;
 use std::sync::Arc;
@@ -36,6 +41,17 @@ pub struct RobotConfig {
     /// Entity id of its random streams; `None` means the robot's index. Robots that should
     /// see the same noise (two policies compared on one path) share an id.
     pub noise_entity: Option<u64>,
+    /// A UWB tag ranging against the anchors when its trigger asks (needs
+    /// [`SimConfig::radio`]).
+    pub tag: Option<TagConfig>,
+}
+
+/// A robot's UWB tag.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TagConfig {
+    /// When to ask for a ranging round (evaluated at every encoder sample, on the first
+    /// estimator).
+    pub trigger: TriggerSpec,
 }
 
 impl RobotConfig {
@@ -52,6 +68,7 @@ impl RobotConfig {
             odometry_period_ns: 10_000_000,
             control_period_ns: 10_000_000,
             noise_entity: None,
+            tag: None,
         }
     }
 }
@@ -111,6 +128,11 @@ impl SimulationBuilder {
         self.cfg.threads = threads;
         self
     }
+    /// The UWB radio system shared by every robot with a tag.
+    pub fn radio(mut self, radio: RadioConfig) -> Self {
+        self.cfg.radio = Some(Arc::new(radio));
+        self
+    }
     /// End the run as soon as every drive has finished.
     pub fn stop_when_drives_finish(mut self, yes: bool) -> Self {
         self.cfg.stop_when_drives_finish = yes;
@@ -145,6 +167,8 @@ pub struct SimConfig {
     pub stop_when_drives_finish: bool,
     /// Worker threads used *within* this run for per-robot work (1 = none).
     pub threads: usize,
+    /// The UWB radio system (anchors, PHY, medium); `None`: no robot ranges.
+    pub radio: Option<Arc<RadioConfig>>,
 }
 
 impl Default for SimConfig {
@@ -157,6 +181,7 @@ impl Default for SimConfig {
             duration_ns: 60_000_000_000,
             stop_when_drives_finish: false,
             threads: 1,
+            radio: None,
         }
     }
 }
@@ -206,6 +231,15 @@ pub enum EngineError {
         /// The failure.
         source: EstimatorError,
     },
+    /// The UWB radio settings are inconsistent (no anchors, a TDMA slot shorter than an
+    /// exchange, a robot with a tag but no radio, ...).
+    #[error("radio.{field}: {message}")]
+    Radio {
+        /// The offending setting.
+        field: String,
+        /// What was expected.
+        message: String,
+    },
     /// The physics produced a non-finite pose.
     #[error("physics produced a non-finite pose at t = {time}")]
     Physics {
@@ -242,15 +276,117 @@ struct RobotState {
     finished: bool,
     just_finished: bool,
     samples: Vec<EstimateSample>,
+    /// Boxed: fleets without UWB keep their per-robot state small.
+    tag: Option<Box<TagState>>,
 }
+
+/// A tag's state in a run.
+struct TagState {
+    trigger: Trigger,
+    /// Its slot in TDMA (the order of robots carrying tags).
+    slot: u32,
+    /// Offset of its radio's work from the encoder instants, ns: robots' clocks are not
+    /// synchronised, so fleets do not all transmit at the same nanosecond.
+    phase_ns: u64,
+    /// Crystal offset, ppm.
+    clock_ppm: f64,
+    /// Range noise, backoffs.
+    rng: ChaCha8Rng,
+    /// The reading of the last encoder sample (the trigger's forecast input).
+    last_reading: Option<OdometryInput>,
+    /// Set by the trigger during the (parallel) encoder pass; a round is opened after it.
+    requested: bool,
+    round: Option<Round>,
+    stats: TagStats,
+}
+
+/// A ranging round: one exchange with each anchor believed in range, in turn.
+struct Round {
+    requested: SimTime,
+    targets: Vec<usize>,
+    next: usize,
+    ranges: Vec<(usize, f64)>,
+    /// CSMA: busy channels met by the current exchange, and its backoff exponent.
+    busy_count: u32,
+    backoff_exp: u32,
+    flight: Option<InFlight>,
+}
+
+/// The frames of the exchange in progress.
+struct InFlight {
+    anchor: usize,
+    poll: Frame,
+    response: Option<Frame>,
+    last: Option<Frame>,
+}
+
+struct AnchorState {
+    clock_ppm: f64,
+    /// The tag whose exchange it is serving (it ignores other polls meanwhile).
+    engaged: Option<usize>,
+}
+
+struct RadioState {
+    cfg: Arc<RadioConfig>,
+    exchange: Exchange,
+    medium: Medium,
+    anchors: Vec<AnchorState>,
+    frames: u64,
+}
+
+impl RadioState {
+    /// Forgets frames no later check can see: the overlap check at a frame's end looks back one
+    /// airtime (handled by the medium), a CSMA assessment ending at or after `t_ns` looks back
+    /// `cca_ns` further, which may be longer than any frame.
+    fn prune(&mut self, t_ns: u64) {
+        let lookback_ns = match self.cfg.access {
+            Access::Csma { cca_ns, .. } => cca_ns,
+            Access::Aloha | Access::Tdma { .. } => 0,
+        };
+        self.medium.prune(t_ns.saturating_sub(lookback_ns));
+    }
+}
+
+/// Random-stream entity ids of anchors, far above any robot index.
+const ANCHOR_ENTITY_BASE: u64 = 1 << 48;
 
 #[derive(Clone, Copy, Debug)]
 enum Ev {
     Physics,
-    Odometry { period_ns: u64 },
-    Control { period_ns: u64 },
+    Odometry {
+        period_ns: u64,
+    },
+    Control {
+        period_ns: u64,
+    },
     Log,
     End,
+    /// A tag's ranging round begins.
+    RoundStart {
+        robot: usize,
+    },
+    /// The tag (re)tries to start its next exchange (TDMA slot, CSMA backoff).
+    ExchangeStart {
+        robot: usize,
+    },
+    /// A CSMA channel assessment ends.
+    CcaEnd {
+        robot: usize,
+    },
+    /// The frames of a tag's exchange end.
+    PollEnd {
+        robot: usize,
+    },
+    ResponseEnd {
+        robot: usize,
+    },
+    FinalEnd {
+        robot: usize,
+    },
+    /// An exchange is over (answered, lost or timed out).
+    ExchangeDone {
+        robot: usize,
+    },
 }
 
 /// A simulation of robots in one world for one Monte Carlo run.
@@ -264,6 +400,7 @@ pub struct Simulation {
     /// step, instead of a copy per sensor and control event).
     poses: Vec<Pose>,
     queue: EventQueue<Ev>,
+    radio: Option<RadioState>,
     now: SimTime,
     events: u64,
     physics_ticks: u64,
@@ -346,6 +483,20 @@ impl Simulation {
         if cfg.threads == 0 {
             return Err(EngineError::Config { field: "threads".into(), message: "must be at least 1".into() });
         }
+        let radio = match &cfg.radio {
+            None => None,
+            Some(rc) => {
+                let exchange = rc.exchange().map_err(|e| EngineError::Radio { field: e.field, message: e.message })?;
+                let anchors = (0..rc.anchors.len())
+                    .map(|a| {
+                        let mut rng = stream_for(cfg.seed, cfg.run, ANCHOR_ENTITY_BASE + a as u64, "uwb_clock");
+                        AnchorState { clock_ppm: rc.errors.draw_clock_offset_ppm(&mut rng), engaged: None }
+                    })
+                    .collect();
+                Some(RadioState { cfg: rc.clone(), exchange, medium: Medium::default(), anchors, frames: 0 })
+            }
+        };
+        let mut tags = 0u32;
         let dt_s = cfg.physics_tick_ns as f64 / 1e9;
         let mut physics = Physics::new(&world, dt_s);
         let mut states = Vec::with_capacity(robots.len());
@@ -386,6 +537,50 @@ impl Simulation {
                     message: e.to_string(),
                 })?;
             let labels: Vec<String> = estimators.iter().map(|e| e.label()).collect();
+            let tag = match (&rc.tag, &cfg.radio) {
+                (None, _) => None,
+                (Some(_), None) => {
+                    return Err(EngineError::Radio {
+                        field: "anchors".into(),
+                        message: format!(
+                            "robot '{}' carries a UWB tag but the simulation has no radio system",
+                            rc.name
+                        ),
+                    });
+                }
+                (Some(tc), Some(radio_cfg)) => {
+                    tc.trigger.validate().map_err(|e| EngineError::Config {
+                        field: format!("robots[{index}].tag.trigger.{}", e.field),
+                        message: e.message,
+                    })?;
+                    // The trigger and the choice of anchors read the first estimator.
+                    if rc.estimators.is_empty() {
+                        return Err(EngineError::Config {
+                            field: format!("robots[{index}].estimators"),
+                            message: "a robot with a UWB tag needs at least one estimator (its trigger and \
+                                      ranging rounds use the first)"
+                                .into(),
+                        });
+                    }
+                    let mut rng = stream_for(cfg.seed, cfg.run, entity, "uwb");
+                    let phase_ns = rng.random_range(0..rc.odometry_period_ns);
+                    let clock_ppm = radio_cfg.errors.draw_clock_offset_ppm(&mut rng);
+                    // Periodic schedules of different robots are not aligned either.
+                    let schedule_phase: f64 = rng.random();
+                    tags += 1;
+                    Some(Box::new(TagState {
+                        trigger: Trigger::with_phase(tc.trigger, schedule_phase),
+                        slot: tags - 1,
+                        phase_ns,
+                        clock_ppm,
+                        rng,
+                        last_reading: None,
+                        requested: false,
+                        round: None,
+                        stats: TagStats::default(),
+                    }))
+                }
+            };
             infos.push(RobotInfo {
                 index,
                 name: rc.name.clone(),
@@ -415,6 +610,7 @@ impl Simulation {
                 command: Command { v_mps: 0.0, omega_radps: 0.0 },
                 finished: false,
                 just_finished: false,
+                tag,
             });
         }
         let mut sim = Self {
@@ -426,6 +622,7 @@ impl Simulation {
             infos,
             poses: Vec::new(),
             queue: EventQueue::new(),
+            radio,
             now: SimTime::ZERO,
             events: 0,
             physics_ticks: 0,
@@ -562,6 +759,9 @@ impl Simulation {
             }
             Ev::Odometry { period_ns } => {
                 self.odometry(period_ns)?;
+                if self.radio.is_some() {
+                    self.open_rounds(sink);
+                }
                 self.queue.push(t.plus_nanos(period_ns), Phase::Sensor, Ev::Odometry { period_ns });
             }
             Ev::Control { period_ns } => {
@@ -584,6 +784,12 @@ impl Simulation {
                 // Phase::End sorts after Phase::Log: a sample due at the end time was taken.
                 self.end(run_index, sink);
             }
+            Ev::RoundStart { robot } | Ev::ExchangeStart { robot } => self.begin_exchange(robot, sink)?,
+            Ev::CcaEnd { robot } => self.cca_end(robot),
+            Ev::PollEnd { robot } => self.poll_end(robot),
+            Ev::ResponseEnd { robot } => self.response_end(robot),
+            Ev::FinalEnd { robot } => self.final_end(robot),
+            Ev::ExchangeDone { robot } => self.exchange_done(robot, sink)?,
         }
         Ok(())
     }
@@ -621,17 +827,20 @@ impl Simulation {
                 if r.odometry_period_ns != period_ns {
                     continue;
                 }
-                let pose = poses[offset + k];
-                let dt_s = (t.0 - r.last_odometry_time.0) as f64 / 1e9;
-                let truth = r.body.true_input(&r.last_odometry_pose, &pose, dt_s);
-                let reading = r.body.sample_reading(&truth, &mut r.odometry_rng);
-                for (e, label) in r.estimators.iter_mut().zip(&r.labels) {
-                    if let Err(err) = e.predict(&r.body, &reading) {
-                        return Some((offset + k, label.clone(), err));
+                let reading = match r.odometry_step(poses[offset + k], t) {
+                    Ok(reading) => reading,
+                    Err((label, err)) => return Some((offset + k, label, err)),
+                };
+                if let Some(tag) = r.tag.as_deref_mut() {
+                    let (pose0, cov0) = (r.estimators[0].pose(), r.estimators[0].covariance());
+                    let decision = tag.trigger.decide(t.0, &r.body, &pose0, &cov0, &reading);
+                    tag.last_reading = Some(reading);
+                    // A request while a round is still running is dropped: that round's ranges
+                    // are the measurement the trigger asks for.
+                    if decision.request && tag.round.is_none() {
+                        tag.requested = true;
                     }
                 }
-                r.last_odometry_pose = pose;
-                r.last_odometry_time = t;
             }
             None
         };
@@ -667,6 +876,379 @@ impl Simulation {
         }
         finished
     }
+}
+
+impl RobotState {
+    /// One encoder sample at `t` with the body at `pose`: the true motion since the last
+    /// sample read through the noisy encoder model predicts every estimator. Returns the
+    /// reading, or the label of the estimator that failed.
+    fn odometry_step(&mut self, pose: Pose, t: SimTime) -> Result<OdometryInput, (String, EstimatorError)> {
+        let dt_s = (t.0 - self.last_odometry_time.0) as f64 / 1e9;
+        let truth = self.body.true_input(&self.last_odometry_pose, &pose, dt_s);
+        let reading = self.body.sample_reading(&truth, &mut self.odometry_rng);
+        for (e, label) in self.estimators.iter_mut().zip(&self.labels) {
+            e.predict(&self.body, &reading).map_err(|err| (label.clone(), err))?;
+        }
+        self.last_odometry_pose = pose;
+        self.last_odometry_time = t;
+        Ok(reading)
+    }
+}
+
+/// The UWB side of the event loop: ranging rounds, exchanges, frames on the medium.
+impl Simulation {
+    /// Opens a round for every tag whose trigger asked at this encoder sample.
+    fn open_rounds(&mut self, sink: &mut dyn Sink) {
+        let t = self.now;
+        let Some(radio) = &self.radio else { return };
+        let cfg = &radio.cfg;
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            let Some(tag) = r.tag.as_deref_mut() else { continue };
+            if !std::mem::take(&mut tag.requested) {
+                continue;
+            }
+            // The tag asks the anchors it believes in range (from its own estimate), one at a time.
+            let est = r.estimators[0].pose().position();
+            let targets: Vec<usize> =
+                (0..cfg.anchors.len()).filter(|&a| dist(cfg.anchors[a], est) <= cfg.range_max_m).collect();
+            tag.stats.rounds += 1;
+            tag.round = Some(Round {
+                requested: t,
+                targets,
+                next: 0,
+                ranges: Vec::new(),
+                busy_count: 0,
+                backoff_exp: 0,
+                flight: None,
+            });
+            sink.event(t, &SimEvent::RangingRequested { robot: i });
+            // TDMA slots are laid out by the infrastructure; the other schemes start when the
+            // tag's own (unsynchronised) clock gets to it.
+            let delay = if matches!(cfg.access, Access::Tdma { .. }) { 0 } else { tag.phase_ns };
+            self.queue.push(t.plus_nanos(delay), Phase::Sensor, Ev::RoundStart { robot: i });
+        }
+    }
+
+    fn tag_mut(&mut self, robot: usize) -> &mut TagState {
+        // Radio events are only scheduled for robots with a tag.
+        self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag")
+    }
+
+    /// Starts the next exchange of the robot's round (or finishes the round), subject to the
+    /// access scheme.
+    fn begin_exchange(&mut self, robot: usize, sink: &mut dyn Sink) -> Result<(), EngineError> {
+        let t = self.now.0;
+        let Some(radio) = &self.radio else { return Ok(()) };
+        let access = radio.cfg.access.clone();
+        let duration_ns = radio.exchange.duration_ns;
+        let tag = self.tag_mut(robot);
+        let Some(round) = tag.round.as_mut() else { return Ok(()) };
+        if round.next >= round.targets.len() {
+            return self.finish_round(robot, sink);
+        }
+        match access {
+            Access::Aloha => self.transmit_poll(robot),
+            Access::Csma { cca_ns, min_be, .. } => {
+                if round.flight.is_none() && round.busy_count == 0 {
+                    round.backoff_exp = min_be;
+                }
+                tag.stats.rx_ns += cca_ns;
+                self.queue.push(SimTime(t + cca_ns), Phase::Sensor, Ev::CcaEnd { robot });
+            }
+            Access::Tdma { slot_ns, slots } => {
+                let frame_ns = slot_ns * slots as u64;
+                let own = (tag.slot % slots) as u64 * slot_ns;
+                let cycle = t / frame_ns * frame_ns;
+                let slot_start = cycle + own;
+                if t >= slot_start && t + duration_ns <= slot_start + slot_ns {
+                    self.transmit_poll(robot);
+                } else {
+                    let next = if t < slot_start { slot_start } else { slot_start + frame_ns };
+                    self.queue.push(SimTime(next), Phase::Sensor, Ev::ExchangeStart { robot });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// End of a CSMA channel assessment: send, back off, or give up this exchange.
+    fn cca_end(&mut self, robot: usize) {
+        let t = self.now.0;
+        let Some(radio) = &self.radio else { return };
+        let Access::Csma { cca_ns, backoff_unit_ns, max_be, max_backoffs, .. } = radio.cfg.access else {
+            return;
+        };
+        let busy =
+            radio.medium.busy(Device::Tag(robot), self.poses[robot].position(), t - cca_ns, t, radio.cfg.range_max_m);
+        if !busy {
+            if let Some(round) = self.tag_mut(robot).round.as_mut() {
+                round.busy_count = 0;
+            }
+            self.transmit_poll(robot);
+            return;
+        }
+        let tag = self.tag_mut(robot);
+        let Some(round) = tag.round.as_mut() else { return };
+        round.busy_count += 1;
+        if round.busy_count > max_backoffs {
+            round.busy_count = 0;
+            tag.stats.exchanges += 1;
+            tag.stats.access_failures += 1;
+            self.queue.push(SimTime(t), Phase::Sensor, Ev::ExchangeDone { robot });
+            return;
+        }
+        let window = 1u64 << round.backoff_exp;
+        round.backoff_exp = (round.backoff_exp + 1).min(max_be);
+        let units = tag.rng.random_range(0..window);
+        self.queue.push(SimTime(t + units * backoff_unit_ns), Phase::Sensor, Ev::ExchangeStart { robot });
+    }
+
+    /// The tag sends the poll of its next exchange now.
+    fn transmit_poll(&mut self, robot: usize) {
+        let t = self.now.0;
+        let pos = self.poses[robot].position();
+        let Some(radio) = self.radio.as_mut() else { return };
+        let poll_ns = radio.exchange.frames[0].airtime_ns;
+        let poll = Frame { tx: Device::Tag(robot), tx_pos: pos, start_ns: t, end_ns: t + poll_ns };
+        radio.medium.transmit(poll);
+        radio.frames += 1;
+        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let Some(round) = tag.round.as_mut() else { return };
+        let anchor = round.targets[round.next];
+        round.flight = Some(InFlight { anchor, poll, response: None, last: None });
+        tag.stats.exchanges += 1;
+        tag.stats.frames_sent += 1;
+        tag.stats.tx_ns += poll_ns;
+        self.queue.push(SimTime(poll.end_ns), Phase::Sensor, Ev::PollEnd { robot });
+    }
+
+    fn count_loss(stats: &mut TagStats, loss: Loss) {
+        match loss {
+            Loss::Collision => stats.frames_collided += 1,
+            Loss::Range | Loss::HalfDuplex => stats.frames_out_of_range += 1,
+        }
+    }
+
+    /// The poll has ended: the anchor answers if it decoded it and is free.
+    fn poll_end(&mut self, robot: usize) {
+        let t = self.now.0;
+        let Some(radio) = self.radio.as_mut() else { return };
+        radio.prune(t);
+        let resp = radio.exchange.frames[1].clone();
+        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let Some(flight) = tag.round.as_mut().and_then(|r| r.flight.as_mut()) else { return };
+        let a = flight.anchor;
+        let resp_start = flight.poll.start_ns + resp.start_offset_ns;
+        let resp_end = resp_start + resp.airtime_ns;
+        // The tag listens until the answer has ended (or would have: its timeout).
+        tag.stats.rx_ns += resp_end - t;
+        match radio.medium.receive(&flight.poll, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg) {
+            Ok(()) if radio.anchors[a].engaged.is_none() => {
+                radio.anchors[a].engaged = Some(robot);
+                let frame = Frame {
+                    tx: Device::Anchor(a),
+                    tx_pos: radio.cfg.anchors[a],
+                    start_ns: resp_start,
+                    end_ns: resp_end,
+                };
+                radio.medium.transmit(frame);
+                radio.frames += 1;
+                flight.response = Some(frame);
+                self.queue.push(SimTime(resp_end), Phase::Sensor, Ev::ResponseEnd { robot });
+            }
+            Ok(()) => {
+                tag.stats.anchor_busy += 1;
+                self.queue.push(SimTime(resp_end), Phase::Sensor, Ev::ExchangeDone { robot });
+            }
+            Err(loss) => {
+                Self::count_loss(&mut tag.stats, loss);
+                self.queue.push(SimTime(resp_end), Phase::Sensor, Ev::ExchangeDone { robot });
+            }
+        }
+    }
+
+    /// The response has ended: SS-TWR has its range; DS-TWR sends the final.
+    fn response_end(&mut self, robot: usize) {
+        let t = self.now.0;
+        let pos = self.poses[robot].position();
+        let Some(radio) = self.radio.as_mut() else { return };
+        radio.prune(t);
+        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let Some(round) = tag.round.as_mut() else { return };
+        let Some(flight) = round.flight.as_mut() else { return };
+        let Some(response) = flight.response else { return };
+        let a = flight.anchor;
+        match radio.medium.receive(&response, Device::Tag(robot), pos, &radio.cfg) {
+            Ok(()) => match radio.cfg.twr {
+                TwrScheme::SsTwr => {
+                    let los = self.world.line_of_sight(radio.cfg.anchors[a], pos);
+                    let range = radio.cfg.errors.sample(
+                        TwrScheme::SsTwr,
+                        radio.cfg.reply_delay_ns,
+                        tag.clock_ppm,
+                        radio.anchors[a].clock_ppm,
+                        dist(radio.cfg.anchors[a], pos),
+                        los,
+                        &mut tag.rng,
+                    );
+                    round.ranges.push((a, range));
+                    tag.stats.ranges += 1;
+                    radio.anchors[a].engaged = None;
+                    self.queue.push(SimTime(t), Phase::Sensor, Ev::ExchangeDone { robot });
+                }
+                TwrScheme::DsTwr => {
+                    let fin = radio.exchange.frames[2].clone();
+                    let start = flight.poll.start_ns + fin.start_offset_ns;
+                    let frame =
+                        Frame { tx: Device::Tag(robot), tx_pos: pos, start_ns: start, end_ns: start + fin.airtime_ns };
+                    radio.medium.transmit(frame);
+                    radio.frames += 1;
+                    flight.last = Some(frame);
+                    tag.stats.frames_sent += 1;
+                    tag.stats.tx_ns += fin.airtime_ns;
+                    self.queue.push(SimTime(frame.end_ns), Phase::Sensor, Ev::FinalEnd { robot });
+                }
+            },
+            Err(loss) => {
+                Self::count_loss(&mut tag.stats, loss);
+                radio.anchors[a].engaged = None;
+                self.queue.push(SimTime(t), Phase::Sensor, Ev::ExchangeDone { robot });
+            }
+        }
+    }
+
+    /// The DS-TWR final has ended: the anchor computes the range (delivered to the tag over
+    /// the infrastructure's backhaul, not as another UWB frame).
+    fn final_end(&mut self, robot: usize) {
+        let t = self.now.0;
+        let pos = self.poses[robot].position();
+        let Some(radio) = self.radio.as_mut() else { return };
+        radio.prune(t);
+        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let Some(round) = tag.round.as_mut() else { return };
+        let Some(flight) = round.flight.as_ref() else { return };
+        let Some(last) = flight.last else { return };
+        let a = flight.anchor;
+        match radio.medium.receive(&last, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg) {
+            Ok(()) => {
+                let los = self.world.line_of_sight(radio.cfg.anchors[a], pos);
+                let range = radio.cfg.errors.sample(
+                    TwrScheme::DsTwr,
+                    radio.cfg.reply_delay_ns,
+                    tag.clock_ppm,
+                    radio.anchors[a].clock_ppm,
+                    dist(radio.cfg.anchors[a], pos),
+                    los,
+                    &mut tag.rng,
+                );
+                round.ranges.push((a, range));
+                tag.stats.ranges += 1;
+            }
+            Err(loss) => Self::count_loss(&mut tag.stats, loss),
+        }
+        radio.anchors[a].engaged = None;
+        self.queue.push(SimTime(t), Phase::Sensor, Ev::ExchangeDone { robot });
+    }
+
+    /// An exchange is over: report it and go on with the round.
+    fn exchange_done(&mut self, robot: usize, sink: &mut dyn Sink) -> Result<(), EngineError> {
+        let t = self.now;
+        let pos = self.poses[robot].position();
+        let Some(radio) = &self.radio else { return Ok(()) };
+        let anchors = &radio.cfg.anchors;
+        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let Some(round) = tag.round.as_mut() else { return Ok(()) };
+        if let Some(a) = round.targets.get(round.next).copied() {
+            let range_m = round.ranges.last().filter(|(ra, _)| *ra == a).map(|(_, r)| *r);
+            sink.event(
+                t,
+                &SimEvent::Ranging { robot, anchor: a, anchor_position: anchors[a], tag_position: pos, range_m },
+            );
+        }
+        round.flight = None;
+        round.next += 1;
+        self.begin_exchange(robot, sink)
+    }
+
+    /// Every anchor of the round was asked: fuse the ranges that arrived. The estimators are
+    /// first brought to this instant with an encoder sample (as a tag timestamps its ranges
+    /// and the filter propagates to them), so the ranges are compared with the estimate of
+    /// the same time.
+    fn finish_round(&mut self, robot: usize, sink: &mut dyn Sink) -> Result<(), EngineError> {
+        let t = self.now;
+        let pose = self.poses[robot];
+        let Some(radio) = &self.radio else { return Ok(()) };
+        let cfg = radio.cfg.clone();
+        let r = &mut self.robots[robot];
+        let Some(round) = r.tag.as_deref_mut().and_then(|tag| tag.round.take()) else { return Ok(()) };
+        if round.ranges.is_empty() {
+            sink.event(
+                t,
+                &SimEvent::RangingDone {
+                    robot,
+                    requested: round.requested,
+                    asked: round.targets.len(),
+                    ranges: 0,
+                    truth: pose,
+                    before: Vec::new(),
+                },
+            );
+            return Ok(());
+        }
+        if t > r.last_odometry_time {
+            r.odometry_step(pose, t).map_err(|(estimator, source)| EngineError::Estimator {
+                robot: r.name.clone(),
+                estimator,
+                time: t,
+                source,
+            })?;
+        }
+        let before: Vec<EstimateSample> =
+            r.estimators.iter().map(|e| EstimateSample { pose: e.pose(), covariance: e.covariance() }).collect();
+        let model = RangeToPoints {
+            points: round.ranges.iter().map(|(a, _)| cfg.anchors[*a]).collect(),
+            variances_m2: vec![cfg.errors.variance_m2; round.ranges.len()],
+        };
+        let z = DVector::from_iterator(round.ranges.len(), round.ranges.iter().map(|(_, d)| *d));
+        for (e, label) in r.estimators.iter_mut().zip(&r.labels) {
+            e.update(&model, &z).map_err(|source| EngineError::Estimator {
+                robot: r.name.clone(),
+                estimator: label.clone(),
+                time: t,
+                source,
+            })?;
+        }
+        if let Some(tag) = r.tag.as_deref_mut() {
+            tag.stats.rounds_with_ranges += 1;
+        }
+        sink.event(
+            t,
+            &SimEvent::RangingDone {
+                robot,
+                requested: round.requested,
+                asked: round.targets.len(),
+                ranges: round.ranges.len(),
+                truth: pose,
+                before,
+            },
+        );
+        Ok(())
+    }
+
+    /// The radio statistics so far (`None` without a radio system).
+    pub fn radio_report(&self) -> Option<RadioReport> {
+        let radio = self.radio.as_ref()?;
+        Some(RadioReport {
+            config: radio.cfg.clone(),
+            tags: self.robots.iter().map(|r| r.tag.as_ref().map(|t| t.stats.clone())).collect(),
+            busy_ns: radio.medium.busy_ns(self.now.0),
+            frames: radio.frames,
+        })
+    }
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
 /// Spawning the scoped threads of one dispatch costs 0.1-0.6 ms here (measured), so a thread

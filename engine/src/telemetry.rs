@@ -65,6 +65,41 @@ pub enum SimEvent {
         /// The robot.
         robot: usize,
     },
+    /// A robot's trigger asked for a UWB ranging round.
+    RangingRequested {
+        /// The robot.
+        robot: usize,
+    },
+    /// One two-way ranging exchange of a round ended.
+    Ranging {
+        /// The robot.
+        robot: usize,
+        /// Anchor index (in the world's anchor order).
+        anchor: usize,
+        /// Anchor position, m.
+        anchor_position: [f64; 2],
+        /// True tag position when the exchange ended, m.
+        tag_position: [f64; 2],
+        /// The measured range, or `None` when a frame was lost (collision, range, busy
+        /// anchor, channel access failure).
+        range_m: Option<f64>,
+    },
+    /// A ranging round ended; when it delivered ranges they were fused right after.
+    RangingDone {
+        /// The robot.
+        robot: usize,
+        /// When its trigger asked for it.
+        requested: SimTime,
+        /// Anchors asked.
+        asked: usize,
+        /// Ranges that arrived (0: nothing was fused).
+        ranges: usize,
+        /// Ground truth at the fusion instant.
+        truth: Pose,
+        /// Every estimator's belief just before the fusion (empty when nothing was fused):
+        /// the worst case of the error, as the thesis collects it (Fig. 6.5).
+        before: Vec<EstimateSample>,
+    },
 }
 
 /// Receives telemetry from a running simulation.

@@ -52,6 +52,7 @@ fn robot(name: &str, start: Pose, drive: Drive, k: f64) -> RobotConfig {
         odometry_period_ns: 10_000_000,
         control_period_ns: 10_000_000,
         noise_entity: None,
+        tag: None,
     }
 }
 

@@ -4,7 +4,7 @@ use crate::error::{Error, InputError, Result};
 use crate::output::{self, fmt_f64};
 use crate::schema::{LoadedExperiment, Overrides, Study as StudySpec};
 use crate::setup::Prepared;
-use crate::studies::{Report, Study, consistency::Consistency};
+use crate::studies::{Report, Study, consistency::Consistency, tracking::Tracking};
 use crate::traces::TraceSink;
 use locus_engine::{NullSink, Sink};
 use serde::{Deserialize, Serialize};
@@ -108,6 +108,7 @@ fn fingerprint(source: &str, quick: bool, overrides: &Overrides) -> String {
 pub fn run(prepared: &Prepared, out_dir: &Path, opts: BatchOptions<'_>) -> Result<Outcome> {
     match &prepared.experiment.study {
         StudySpec::Consistency(p) => run_study(&Consistency { params: p.clone() }, prepared, out_dir, opts),
+        StudySpec::Tracking(p) => run_study(&Tracking::new(prepared, p)?, prepared, out_dir, opts),
     }
 }
 
@@ -311,6 +312,7 @@ pub fn merge(dirs: &[PathBuf], out_dir: Option<&Path>) -> Result<(PathBuf, Vec<P
     let prepared = Prepared::new(&loaded, quick)?;
     match &prepared.experiment.study {
         StudySpec::Consistency(p) => merge_study(&Consistency { params: p.clone() }, &prepared, shards, out_dir),
+        StudySpec::Tracking(p) => merge_study(&Tracking::new(&prepared, p)?, &prepared, shards, out_dir),
     }
 }
 

@@ -39,6 +39,9 @@ pub struct Experiment {
     pub log_period_s: f64,
     /// The robots.
     pub robots: Vec<RobotEntry>,
+    /// The UWB radio system (anchors come from the world); needed by the `tracking` study.
+    #[serde(default)]
+    pub radio: Option<RadioSpec>,
     /// What to measure.
     pub study: Study,
     /// Overrides applied by `--quick` (a run of seconds for CI and smoke tests).
@@ -136,6 +139,9 @@ impl Default for InitialSigma {
 pub enum Study {
     /// Odometry-only consistency: do predicted covariances match the real error?
     Consistency(ConsistencyParams),
+    /// UWB tracking (thesis ch. 6): encoders fused with triggered ranging rounds; policies
+    /// compared on the same odometry noise.
+    Tracking(TrackingParams),
 }
 
 impl Study {
@@ -143,6 +149,7 @@ impl Study {
     pub fn name(&self) -> &'static str {
         match self {
             Study::Consistency(_) => "consistency",
+            Study::Tracking(_) => "tracking",
         }
     }
 
@@ -150,9 +157,211 @@ impl Study {
     /// then must fall on encoder samples).
     pub fn compares_estimates_at_log_samples(&self) -> bool {
         match self {
-            Study::Consistency(_) => true,
+            Study::Consistency(_) | Study::Tracking(_) => true,
         }
     }
+}
+
+/// The UWB radio system as an experiment writes it (anchors are the world's).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RadioSpec {
+    /// DW1000 PHY (default 6.8 Mbps, 64 MHz PRF, 128-symbol preamble).
+    #[serde(default)]
+    pub phy: locus_sensors::uwb::Phy,
+    /// `SsTwr` (default, as the thesis's experiments) or `DsTwr`.
+    #[serde(default = "default_twr")]
+    pub twr: locus_sensors::uwb::TwrScheme,
+    /// Reply delay, RMARKER to RMARKER, us (default 338.5: Decawave's SS-TWR example, 330 UWB
+    /// microseconds).
+    #[serde(default = "default_reply_delay_us")]
+    pub reply_delay_us: f64,
+    /// Channel access (default `Aloha`).
+    #[serde(default)]
+    pub access: AccessSpec,
+    /// Radio range, m (default 30).
+    #[serde(default = "default_range_max_m")]
+    pub range_max_m: f64,
+    /// Capture threshold, dB (default none: any audible overlap destroys a frame).
+    #[serde(default)]
+    pub capture_threshold_db: Option<f64>,
+    /// Path-loss exponent of the capture comparison (default 2, free space).
+    #[serde(default = "default_path_loss_exponent")]
+    pub path_loss_exponent: f64,
+    /// Range errors (nu, clock offsets, NLOS).
+    #[serde(default)]
+    pub errors: locus_sensors::uwb::RangeErrorModel,
+    /// Tag energy model.
+    #[serde(default)]
+    pub energy: locus_sensors::uwb::EnergyModel,
+}
+
+fn default_twr() -> locus_sensors::uwb::TwrScheme {
+    locus_sensors::uwb::TwrScheme::SsTwr
+}
+fn default_reply_delay_us() -> f64 {
+    330.0 * 512.0 / 499.2
+}
+fn default_range_max_m() -> f64 {
+    30.0
+}
+fn default_path_loss_exponent() -> f64 {
+    2.0
+}
+
+/// Channel access as written in an experiment.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum AccessSpec {
+    /// Send when asked.
+    #[default]
+    Aloha,
+    /// Listen before talk (IEEE 802.15.4 unslotted CSMA-CA defaults).
+    Csma {
+        /// Channel assessment window, us (default 16: enough preamble symbols to detect one).
+        #[serde(default = "default_cca_us")]
+        cca_us: f64,
+        /// Backoff unit, us (default: the airtime of a poll).
+        #[serde(default)]
+        backoff_unit_us: Option<f64>,
+        /// Initial backoff exponent (default 3, macMinBE).
+        #[serde(default = "default_min_be")]
+        min_be: u32,
+        /// Largest backoff exponent (default 5, macMaxBE).
+        #[serde(default = "default_max_be")]
+        max_be: u32,
+        /// Busy channels before an exchange is dropped (default 4, macMaxCSMABackoffs).
+        #[serde(default = "default_max_backoffs")]
+        max_backoffs: u32,
+    },
+    /// Time slots, one per tag by default.
+    Tdma {
+        /// Slot length, us (at least one exchange).
+        slot_us: f64,
+        /// Slots per superframe (default: the number of robots).
+        #[serde(default)]
+        slots: Option<u32>,
+    },
+}
+
+fn default_cca_us() -> f64 {
+    16.0
+}
+fn default_min_be() -> u32 {
+    3
+}
+fn default_max_be() -> u32 {
+    5
+}
+fn default_max_backoffs() -> u32 {
+    4
+}
+
+/// Parameters of the tracking study.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingParams {
+    /// Radius of the scored guarantee `Pr[||e_xy|| < lambda]`, m.
+    pub lambda_m: f64,
+    /// Its required probability, in (0, 1).
+    pub psi: f64,
+    /// The trigger policies compared (each on the same odometry noise).
+    pub policies: Vec<PolicySpec>,
+    /// Variations of the setup, each run with every policy (default: one, `base`).
+    #[serde(default)]
+    pub variants: Vec<VariantSpec>,
+    /// Runs (the first ones) whose pseudo-frequencies set a `Matched` policy's rate
+    /// (default 10).
+    #[serde(default = "default_calibration_runs")]
+    pub calibration_runs: usize,
+    /// Grid spacing of fleets made by `fleet_size`, m (default 0.8).
+    #[serde(default = "default_fleet_spacing_m")]
+    pub fleet_spacing_m: f64,
+}
+
+fn default_calibration_runs() -> usize {
+    10
+}
+fn default_fleet_spacing_m() -> f64 {
+    0.8
+}
+
+/// A named trigger policy.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySpec {
+    /// Name in outputs.
+    pub name: String,
+    /// The trigger.
+    pub trigger: PolicyTrigger,
+}
+
+/// A policy's trigger.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PolicyTrigger {
+    /// A fixed rate.
+    Periodic {
+        /// Hz.
+        f_hz: f64,
+    },
+    /// The thesis's adaptive trigger (6.13).
+    Guarantee {
+        /// m.
+        lambda_m: f64,
+        /// In (0, 1).
+        psi: f64,
+    },
+    /// The eigenvalue trigger of thesis ref. [49].
+    Eigen {
+        /// m.
+        lambda_m: f64,
+        /// In (0, 1).
+        psi: f64,
+    },
+    /// Periodic at a statistic of another policy's pseudo-frequencies (in the same variant,
+    /// over the calibration runs): thesis Fig. 6.8's periodic rates.
+    Matched {
+        /// The adaptive policy it is matched to.
+        policy: String,
+        /// Which statistic.
+        statistic: Statistic,
+    },
+}
+
+/// A statistic of pseudo-frequencies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Statistic {
+    /// The smallest.
+    Min,
+    /// The mean.
+    Mean,
+    /// The largest.
+    Max,
+}
+
+/// A variation of the experiment's setup; unset fields keep the experiment's values.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantSpec {
+    /// Name in outputs.
+    pub name: String,
+    /// Both wheels' `k`, m^1/2 (unicycles).
+    #[serde(default)]
+    pub k_sqrt_m: Option<f64>,
+    /// Range variance `nu`, m^2 (radio and filter).
+    #[serde(default)]
+    pub range_variance_m2: Option<f64>,
+    /// The drives' (peak) speed, m/s.
+    #[serde(default)]
+    pub speed_mps: Option<f64>,
+    /// Replace the robots by this many copies of the first one, on a grid around its start.
+    #[serde(default)]
+    pub fleet_size: Option<usize>,
+    /// Channel access.
+    #[serde(default)]
+    pub access: Option<AccessSpec>,
+    /// Ranging scheme.
+    #[serde(default)]
+    pub twr: Option<locus_sensors::uwb::TwrScheme>,
 }
 
 /// Parameters of the consistency study.
@@ -295,6 +504,60 @@ fn check_file_name(field: &str, name: &str) -> Result<(), InputError> {
 const MIN_PERIOD_S: f64 = 1e-4;
 /// Most Monte Carlo runs of one experiment (shard a larger campaign).
 const MAX_RUNS: usize = 1_000_000;
+/// Largest fleet a tracking variant may make.
+const MAX_FLEET: usize = 10_000;
+
+impl RadioSpec {
+    fn validate(&self) -> Result<(), InputError> {
+        let f = |s: &str| format!("radio.{s}");
+        self.phy.validate().map_err(|e| InputError::field(f(&format!("phy.{}", e.field)), e.message))?;
+        self.errors.validate().map_err(|e| InputError::field(f(&format!("errors.{}", e.field)), e.message))?;
+        self.energy.validate().map_err(|e| InputError::field(f(&format!("energy.{}", e.field)), e.message))?;
+        positive(&f("reply_delay_us"), self.reply_delay_us)?;
+        if self.reply_delay_us > 1e5 {
+            return Err(InputError::field(
+                f("reply_delay_us"),
+                format!("must be at most 100 ms, got {} us", self.reply_delay_us),
+            ));
+        }
+        positive(&f("range_max_m"), self.range_max_m)?;
+        positive(&f("path_loss_exponent"), self.path_loss_exponent)?;
+        if let Some(db) = self.capture_threshold_db
+            && !db.is_finite()
+        {
+            return Err(InputError::field(f("capture_threshold_db"), format!("must be finite, got {db}")));
+        }
+        self.access.validate(&f("access"))
+    }
+}
+
+impl AccessSpec {
+    fn validate(&self, field: &str) -> Result<(), InputError> {
+        match self {
+            AccessSpec::Aloha => Ok(()),
+            AccessSpec::Csma { cca_us, backoff_unit_us, min_be, max_be, .. } => {
+                positive(&format!("{field}.cca_us"), *cca_us)?;
+                if let Some(u) = backoff_unit_us {
+                    positive(&format!("{field}.backoff_unit_us"), *u)?;
+                }
+                if min_be > max_be || *max_be > 16 {
+                    return Err(InputError::field(
+                        format!("{field}.max_be"),
+                        format!("must satisfy min_be <= max_be <= 16, got min_be {min_be}, max_be {max_be}"),
+                    ));
+                }
+                Ok(())
+            }
+            AccessSpec::Tdma { slot_us, slots } => {
+                positive(&format!("{field}.slot_us"), *slot_us)?;
+                if *slots == Some(0) {
+                    return Err(InputError::field(format!("{field}.slots"), "must be at least 1"));
+                }
+                Ok(())
+            }
+        }
+    }
+}
 
 fn rate(field: &str, hz: f64) -> Result<(), InputError> {
     positive(field, hz)?;
@@ -412,6 +675,10 @@ impl Experiment {
                     ));
                 }
             }
+            Study::Tracking(p) => self.validate_tracking(p)?,
+        }
+        if let Some(r) = &self.radio {
+            r.validate()?;
         }
         if let Some(r) = self.quick.runs
             && r == 0
@@ -425,6 +692,87 @@ impl Experiment {
         }
         if let Some(d) = self.quick.duration_s {
             positive("quick.duration_s", d)?;
+        }
+        Ok(())
+    }
+
+    fn validate_tracking(&self, p: &TrackingParams) -> Result<(), InputError> {
+        if self.radio.is_none() {
+            return Err(InputError::field("study", "the tracking study needs a `radio: (...)` section"));
+        }
+        positive("study.lambda_m", p.lambda_m)?;
+        if !(p.psi > 0.0 && p.psi < 1.0) {
+            return Err(InputError::field("study.psi", format!("must be in (0, 1), got {}", p.psi)));
+        }
+        positive("study.fleet_spacing_m", p.fleet_spacing_m)?;
+        if p.calibration_runs == 0 {
+            return Err(InputError::field("study.calibration_runs", "must be at least 1"));
+        }
+        if p.policies.is_empty() {
+            return Err(InputError::field("study.policies", "must list at least one policy"));
+        }
+        for (i, pol) in p.policies.iter().enumerate() {
+            let f = |s: &str| format!("study.policies[{i}].{s}");
+            check_file_name(&f("name"), &pol.name)?;
+            if p.policies[..i].iter().any(|o| o.name == pol.name) {
+                return Err(InputError::field(f("name"), format!("policy name {:?} is used twice", pol.name)));
+            }
+            let spec = match &pol.trigger {
+                PolicyTrigger::Periodic { f_hz } => locus_robots::TriggerSpec::Periodic { f_hz: *f_hz },
+                PolicyTrigger::Guarantee { lambda_m, psi } => {
+                    locus_robots::TriggerSpec::Guarantee { lambda_m: *lambda_m, psi: *psi }
+                }
+                PolicyTrigger::Eigen { lambda_m, psi } => {
+                    locus_robots::TriggerSpec::Eigen { lambda_m: *lambda_m, psi: *psi }
+                }
+                PolicyTrigger::Matched { policy, .. } => {
+                    match p.policies.iter().find(|o| &o.name == policy) {
+                        Some(o)
+                            if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
+                        }
+                        Some(_) => {
+                            return Err(InputError::field(
+                                f("trigger.policy"),
+                                format!(
+                                    "policy {policy:?} has a fixed rate; match an adaptive (Guarantee or Eigen) policy"
+                                ),
+                            ));
+                        }
+                        None => {
+                            return Err(InputError::field(
+                                f("trigger.policy"),
+                                format!("no policy is named {policy:?}"),
+                            ));
+                        }
+                    }
+                    continue;
+                }
+            };
+            spec.validate().map_err(|e| InputError::field(f(&format!("trigger.{}", e.field)), e.message))?;
+        }
+        for (i, v) in p.variants.iter().enumerate() {
+            let f = |s: &str| format!("study.variants[{i}].{s}");
+            check_file_name(&f("name"), &v.name)?;
+            if p.variants[..i].iter().any(|o| o.name == v.name) {
+                return Err(InputError::field(f("name"), format!("variant name {:?} is used twice", v.name)));
+            }
+            if let Some(k) = v.k_sqrt_m {
+                non_negative(&f("k_sqrt_m"), k)?;
+            }
+            if let Some(nu) = v.range_variance_m2 {
+                non_negative(&f("range_variance_m2"), nu)?;
+            }
+            if let Some(s) = v.speed_mps {
+                positive(&f("speed_mps"), s)?;
+            }
+            if let Some(n) = v.fleet_size
+                && !(1..=MAX_FLEET).contains(&n)
+            {
+                return Err(InputError::field(f("fleet_size"), format!("must be between 1 and {MAX_FLEET}, got {n}")));
+            }
+            if let Some(a) = &v.access {
+                a.validate(&f("access"))?;
+            }
         }
         Ok(())
     }

@@ -1,8 +1,8 @@
 //! Turning a validated experiment into engine configurations: world, datasets, robots.
 
 use crate::error::InputError;
-use crate::schema::{Experiment, LoadedExperiment, WorldSource};
-use locus_engine::{RobotConfig, SimConfig, Simulation};
+use crate::schema::{AccessSpec, Experiment, LoadedExperiment, RadioSpec, WorldSource};
+use locus_engine::{Access, RadioConfig, RobotConfig, SimConfig, Simulation};
 use locus_robots::kinematics::Body;
 use locus_worlds::paths::RecordedPath;
 use locus_worlds::{Pose, World};
@@ -124,6 +124,7 @@ impl Prepared {
                 odometry_period_ns: secs_to_ns(&f("odometry_rate_hz"), 1.0 / odometry_hz)?,
                 control_period_ns: secs_to_ns(&f("control_rate_hz"), 1.0 / r.control_rate_hz)?,
                 noise_entity: None,
+                tag: None,
             });
         }
         for (i, a) in robots.iter().enumerate() {
@@ -137,6 +138,9 @@ impl Prepared {
                 }
             }
         }
+        if let Some(spec) = &experiment.radio {
+            radio_config(spec, &world, robots.len())?;
+        }
         let log_ns = secs_to_ns("log_period_s", experiment.log_period_s)?;
         if experiment.study.compares_estimates_at_log_samples() {
             for (i, r) in robots.iter().enumerate() {
@@ -146,8 +150,9 @@ impl Prepared {
                     return Err(InputError::field(
                         format!("robots[{i}].odometry_rate_hz"),
                         format!(
-                            "the consistency study compares estimate and truth at every log sample, so log_period_s ({} s) \
+                            "the {} study compares estimate and truth at every log sample, so log_period_s ({} s) \
                              must be a multiple of this robot's encoder period ({} s)",
+                            experiment.study.name(),
                             experiment.log_period_s,
                             r.odometry_period_ns as f64 / 1e9
                         ),
@@ -163,6 +168,7 @@ impl Prepared {
             duration_ns: secs_to_ns("duration_s", experiment.duration_s)?,
             stop_when_drives_finish: false,
             threads: 1,
+            radio: None,
         };
         Ok(Self { experiment, loaded: loaded.clone(), quick, world, recorded, robots, base_config })
     }
@@ -193,4 +199,73 @@ impl Prepared {
     pub fn start(&self, i: usize) -> Pose {
         self.robots[i].start
     }
+}
+
+/// Microseconds (as an experiment writes them) to whole nanoseconds.
+fn us_to_ns(us: f64) -> u64 {
+    (us * 1e3).round() as u64
+}
+
+/// The engine's radio system for `spec` in `world` with `tags` robots carrying tags: the
+/// world's anchors, the exchange timing checked (reply delay, TDMA slot length).
+pub fn radio_config(spec: &RadioSpec, world: &World, tags: usize) -> Result<RadioConfig, InputError> {
+    radio_config_with(spec, &spec.access, spec.twr, spec.errors.variance_m2, world, tags)
+}
+
+/// [`radio_config`] with the access scheme, ranging scheme and range variance replaced
+/// (a tracking variant's overrides).
+pub fn radio_config_with(
+    spec: &RadioSpec,
+    access: &AccessSpec,
+    twr: locus_sensors::uwb::TwrScheme,
+    variance_m2: f64,
+    world: &World,
+    tags: usize,
+) -> Result<RadioConfig, InputError> {
+    if world.anchors().is_empty() {
+        return Err(InputError::field(
+            "radio",
+            format!("the world '{}' has no anchors to range against (add `anchors: [...]` to its map)", world.name()),
+        ));
+    }
+    let poll_ns = spec.phy.airtime_ns(locus_sensors::uwb::POLL_BYTES);
+    let access = match access {
+        AccessSpec::Aloha => Access::Aloha,
+        AccessSpec::Csma { cca_us, backoff_unit_us, min_be, max_be, max_backoffs } => Access::Csma {
+            cca_ns: us_to_ns(*cca_us).max(1),
+            backoff_unit_ns: backoff_unit_us.map(us_to_ns).unwrap_or(poll_ns).max(1),
+            min_be: *min_be,
+            max_be: *max_be,
+            max_backoffs: *max_backoffs,
+        },
+        AccessSpec::Tdma { slot_us, slots } => Access::Tdma {
+            slot_ns: us_to_ns(*slot_us),
+            slots: slots.unwrap_or(u32::try_from(tags.max(1)).unwrap_or(u32::MAX)),
+        },
+    };
+    let mut errors = spec.errors.clone();
+    errors.variance_m2 = variance_m2;
+    let cfg = RadioConfig {
+        phy: spec.phy.clone(),
+        twr,
+        reply_delay_ns: us_to_ns(spec.reply_delay_us),
+        access,
+        range_max_m: spec.range_max_m,
+        capture_threshold_db: spec.capture_threshold_db,
+        path_loss_exponent: spec.path_loss_exponent,
+        errors,
+        energy: spec.energy.clone(),
+        anchors: world.anchors().iter().map(|a| a.position).collect(),
+    };
+    cfg.exchange().map_err(|e| {
+        let field = match e.field.as_str() {
+            "access" => match spec.access {
+                AccessSpec::Tdma { .. } => "radio.access.slot_us".to_string(),
+                _ => "radio.access".to_string(),
+            },
+            f => format!("radio.{f}"),
+        };
+        InputError::field(field, e.message)
+    })?;
+    Ok(cfg)
 }

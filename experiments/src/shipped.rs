@@ -2,7 +2,14 @@
 //! `locus list` and `locus run <name>` work from anywhere.
 
 /// `(file name, RON source)` of every shipped experiment.
-pub const SHIPPED: &[(&str, &str)] = &[("quickstart.ron", include_str!("../quickstart.ron"))];
+pub const SHIPPED: &[(&str, &str)] = &[
+    ("quickstart.ron", include_str!("../quickstart.ron")),
+    ("uwb_straight.ron", include_str!("../uwb_straight.ron")),
+    ("uwb_sensitivity.ron", include_str!("../uwb_sensitivity.ron")),
+    ("uwb_warehouse.ron", include_str!("../uwb_warehouse.ron")),
+    ("uwb_vs_eigen.ron", include_str!("../uwb_vs_eigen.ron")),
+    ("uwb_fleet.ron", include_str!("../uwb_fleet.ron")),
+];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).
 pub fn find(name: &str) -> Option<(&'static str, &'static str)> {

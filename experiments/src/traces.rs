@@ -157,6 +157,18 @@ impl Sink for TraceSink {
                     v.push(format!("drive_finished@{ts}"));
                 }
             }
+            SimEvent::RangingRequested { robot } => {
+                if let Some(v) = self.pending_events.get_mut(*robot) {
+                    v.push(format!("uwb_request@{ts}"));
+                }
+            }
+            SimEvent::RangingDone { robot, asked, ranges, .. } => {
+                if let Some(v) = self.pending_events.get_mut(*robot) {
+                    v.push(format!("uwb_fused:{ranges}/{asked}@{ts}"));
+                }
+            }
+            // Single exchanges are summarised by the round's `uwb_fused` entry.
+            SimEvent::Ranging { .. } => {}
         }
     }
 }

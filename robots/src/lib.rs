@@ -1,5 +1,5 @@
 //! locus-robots: robot bodies (unicycle, FriWalk), odometry noise, estimators (EKF, UKF, NBE),
-//! uncertainty metrics and guarantees, and drives (open-loop manoeuvres and tracked reference
+//! uncertainty metrics and guarantees, measurement triggers (thesis ch. 6), and drives (open-loop manoeuvres and tracked reference
 //! paths).
 //!
 //! Everything here is a pure library: no time passes and no events are scheduled. The engine
@@ -12,9 +12,11 @@ pub mod estimators;
 pub mod kinematics;
 pub mod metrics;
 mod params;
+pub mod triggers;
 
 pub use drives::{Command, Drive, DriveError, DriveSpec, SpeedLimits};
 pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
 pub use kinematics::{Body, FriWalk, Mount, OdometryInput, Unicycle};
 pub use locus_worlds::{Pose, wrap_angle};
 pub use params::ParamError;
+pub use triggers::{Trigger, TriggerSpec};

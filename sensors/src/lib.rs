@@ -7,5 +7,9 @@
 #![warn(missing_docs)]
 
 pub mod model;
+pub mod uwb;
 
 pub use model::{MeasurementModel, PoseFix, RangeToPoints};
+pub use uwb::{
+    DataRate, EnergyModel, Exchange, FrameKind, FrameSlot, Phy, Prf, RangeErrorModel, TwrScheme, UwbParamError,
+};

@@ -336,11 +336,12 @@ pub struct World {
     index: Index,
 }
 
-const BUILTIN_NAMES: [&str; 4] = ["uwb_arena", "corridor", "floor", "rfid_corridor"];
+const BUILTIN_NAMES: [&str; 5] = ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor"];
 
 fn builtin_source(name: &str) -> Option<&'static str> {
     match name {
         "uwb_arena" => Some(include_str!("../maps/uwb_arena.ron")),
+        "uwb_hall" => Some(include_str!("../maps/uwb_hall.ron")),
         "corridor" => Some(include_str!("../maps/corridor.ron")),
         "floor" => Some(include_str!("../maps/floor.ron")),
         "rfid_corridor" => Some(include_str!("../maps/rfid_corridor.ron")),
@@ -882,7 +883,7 @@ mod tests {
         let e = World::builtin("flor").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown built-in world `flor` (built-in worlds: uwb_arena, corridor, floor, rfid_corridor); \
+            "unknown built-in world `flor` (built-in worlds: uwb_arena, uwb_hall, corridor, floor, rfid_corridor); \
              to load a map file give its path, e.g. `my_world.ron`"
         );
         assert!(matches!(World::resolve("flor", Path::new(".")), Err(WorldError::UnknownBuiltin { .. })));

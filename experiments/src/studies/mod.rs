@@ -6,6 +6,7 @@
 //! merged with `locus merge` give exactly the unsharded result.
 
 pub mod consistency;
+pub mod tracking;
 
 use crate::error::Result;
 use crate::output::Csv;

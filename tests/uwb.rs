@@ -1,0 +1,235 @@
+//! End-to-end tests of the UWB tracking study (thesis chapter 6) through the `locus` binary:
+//! bad radio and trigger input is rejected with a located message, and the shipped
+//! experiments show the thesis's trends (each assertion states its tolerance).
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn locus(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_locus"))
+        .current_dir(ROOT)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run locus")
+}
+
+fn run_ok(experiment: &str, out: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["run", experiment, "--out", out.to_str().expect("utf-8 path")];
+    args.extend_from_slice(extra);
+    let o = locus(&args);
+    assert!(o.status.success(), "locus {args:?} failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary is JSON")
+}
+
+/// The cell of (variant, policy).
+fn cell<'a>(sm: &'a Value, variant: &str, policy: &str) -> &'a Value {
+    sm["metrics"]["cells"]
+        .as_array()
+        .expect("cells")
+        .iter()
+        .find(|c| c["variant"] == variant && c["policy"] == policy)
+        .unwrap_or_else(|| panic!("no cell {variant}/{policy}"))
+}
+
+fn f(v: &Value, path: &[&str]) -> f64 {
+    let mut cur = v;
+    for p in path {
+        cur = &cur[*p];
+    }
+    cur.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {cur}"))
+}
+
+/// The shipped straight-line experiment with one substitution, written next to a temporary
+/// copy of nothing else (it uses a built-in world, or the world file given).
+fn variant_of(base: &str, from: &str, to: &str) -> (tempfile::TempDir, String) {
+    let src = std::fs::read_to_string(Path::new(ROOT).join(base)).expect("read experiment");
+    assert!(src.contains(from), "{base} must contain {from:?}");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("bad.ron");
+    std::fs::write(&path, src.replacen(from, to, 1)).expect("write fixture");
+    (dir, path.to_string_lossy().into_owned())
+}
+
+/// `check` and `run` both exit 2 with every `expect` on stderr and write nothing.
+fn assert_rejected(file: &str, expect: &[&str]) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("out");
+    for args in [vec!["check", file], vec!["run", file, "--quick", "--out", out.to_str().expect("utf-8")]] {
+        let o = locus(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "locus {args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        for e in expect {
+            assert!(stderr.contains(e), "locus {args:?}: stderr should contain {e:?}:\n{stderr}");
+        }
+    }
+    assert!(!out.exists(), "a rejected run wrote {out:?}");
+}
+
+#[test]
+fn psi_outside_the_unit_interval_is_rejected() {
+    let (_d, f) = variant_of(
+        "experiments/uwb_straight.ron",
+        "trigger: Guarantee(lambda_m: 0.2, psi: 0.75)",
+        "trigger: Guarantee(lambda_m: 0.2, psi: 1.5)",
+    );
+    assert_rejected(&f, &["study.policies[0].trigger.psi", "must be in (0, 1)"]);
+    let (_d, f) = variant_of("experiments/uwb_straight.ron", "psi: 0.75,", "psi: 0.0,");
+    assert_rejected(&f, &["study.psi", "must be in (0, 1)"]);
+}
+
+#[test]
+fn non_positive_lambda_is_rejected() {
+    let (_d, f) = variant_of("experiments/uwb_straight.ron", "Guarantee(lambda_m: 0.2", "Guarantee(lambda_m: -0.2");
+    assert_rejected(&f, &["study.policies[0].trigger.lambda_m", "> 0"]);
+    let (_d, f) = variant_of("experiments/uwb_straight.ron", "lambda_m: 0.2,\n", "lambda_m: 0.0,\n");
+    assert_rejected(&f, &["study.lambda_m"]);
+}
+
+#[test]
+fn a_data_rate_the_radio_does_not_have_is_rejected() {
+    let (_d, f) = variant_of("experiments/uwb_straight.ron", "data_rate: Mbps6_8", "data_rate: Mbps27");
+    assert_rejected(&f, &["bad.ron:", "Mbps27"]);
+    let (_d, f) = variant_of("experiments/uwb_straight.ron", "preamble_symbols: 128", "preamble_symbols: 100");
+    assert_rejected(&f, &["radio.phy.preamble_symbols", "128"]);
+}
+
+#[test]
+fn tdma_slots_shorter_than_an_exchange_are_rejected() {
+    let (_d, f) =
+        variant_of("experiments/uwb_straight.ron", "twr: SsTwr,", "twr: SsTwr,\n        access: Tdma(slot_us: 300.0),");
+    assert_rejected(&f, &["radio.access.slot_us", "shorter than one"]);
+}
+
+#[test]
+fn a_reply_delay_shorter_than_the_poll_is_rejected() {
+    let (_d, f) =
+        variant_of("experiments/uwb_straight.ron", "twr: SsTwr,", "twr: SsTwr,\n        reply_delay_us: 100.0,");
+    assert_rejected(&f, &["reply_delay_us"]);
+}
+
+#[test]
+fn a_world_without_anchors_is_rejected() {
+    let (d, f) =
+        variant_of("experiments/uwb_straight.ron", "world: Builtin(\"uwb_arena\"),", "world: File(\"empty.ron\"),");
+    std::fs::write(
+        d.path().join("empty.ron"),
+        "(name: \"empty\", bounds: (min: (-8.0, -6.0), max: (3.0, 6.0)), walls: [], obstacles: [], anchors: [], rooms: [])",
+    )
+    .expect("write world");
+    assert_rejected(&f, &["radio", "has no anchors"]);
+}
+
+#[test]
+fn an_anchor_inside_a_wall_is_rejected() {
+    let (d, f) =
+        variant_of("experiments/uwb_straight.ron", "world: Builtin(\"uwb_arena\"),", "world: File(\"walled.ron\"),");
+    std::fs::write(
+        d.path().join("walled.ron"),
+        "(name: \"walled\", bounds: (min: (-8.0, -6.0), max: (3.0, 6.0)), \
+         walls: [(a: (0.0, -3.0), b: (0.0, 3.0), thickness_m: 0.4)], obstacles: [], \
+         anchors: [(name: \"a1\", position: (0.05, 0.0))], rooms: [])",
+    )
+    .expect("write world");
+    assert_rejected(&f, &["anchors[0].position", "inside"]);
+}
+
+/// Thesis Fig. 6.4: on the straight line the guarantee policy meets psi at its worst-case
+/// instants. 300 runs x 2 fusions give 600 worst-case errors: the binomial Monte Carlo sigma
+/// at psi = 0.75 is 0.018, and the study's `meets_psi` allows 3 of them.
+#[test]
+fn straight_line_guarantee_meets_psi_at_the_worst_case() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/uwb_straight.ron", tmp.path(), &[]);
+    let g = cell(&sm, "base", "guarantee");
+    assert_eq!(g["worst_case"]["meets_psi"], true, "{g}");
+    assert!(f(g, &["worst_case", "count"]) >= 300.0, "{g}");
+    // It is also tight: the adaptive trigger does not over-provision (within 5 sigma above psi).
+    assert!(f(g, &["worst_case", "within_lambda"]) < 0.75 + 5.0 * f(g, &["worst_case", "mc_sigma"]), "{g}");
+}
+
+/// Thesis Table 6.2: the trigger frequency grows with k and barely with nu.
+#[test]
+fn sensitivity_trigger_rate_grows_with_k_and_barely_with_nu() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/uwb_sensitivity.ron", tmp.path(), &[]);
+    let rate = |v: &str| f(cell(&sm, v, "l0_2_p0_75"), &["trigger_rate_hz"]);
+    for nu in ["0_0004", "0_01"] {
+        let (lo, mid, hi) =
+            (rate(&format!("k0_0004_nu{nu}")), rate(&format!("k0_004_nu{nu}")), rate(&format!("k0_04_nu{nu}")));
+        // Table 6.2: 0.02 -> 0.07 -> 0.52 Hz; a factor of 3 between columns is far from noise
+        // (40 runs x 120 s give thousands of triggers at k = 0.04).
+        assert!(lo <= mid && 3.0 * mid < hi, "nu {nu}: rates {lo} {mid} {hi}");
+    }
+    // nu from 0.0004 to 0.01 (25x) changes the k = 0.04 rate by far less than k does (Table
+    // 6.2: +15 %); allow up to +60 %.
+    let (a, b) = (rate("k0_04_nu0_0004"), rate("k0_04_nu0_01"));
+    assert!(b >= a && b < 1.6 * a, "nu effect: {a} -> {b}");
+    // Every adaptive policy that fused meets its own psi at the worst case (Fig. 6.5).
+    for c in sm["metrics"]["cells"].as_array().expect("cells") {
+        if c["worst_case"]["count"].as_u64().unwrap_or(0) >= 100 {
+            assert_eq!(c["worst_case"]["meets_psi"], true, "{c}");
+        }
+    }
+}
+
+/// Thesis Fig. 6.8: at 1.5 m/s periodic sampling below the adaptive maximum misses the bound
+/// while the adaptive trigger meets it with fewer exchanges than periodic at that maximum.
+#[test]
+fn warehouse_adaptive_beats_periodic_at_high_speed() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/uwb_warehouse.ron", tmp.path(), &[]);
+    let a = cell(&sm, "v1_5", "adaptive");
+    let pmin = cell(&sm, "v1_5", "periodic_min");
+    let pmax = cell(&sm, "v1_5", "periodic_max");
+    assert_eq!(a["worst_case"]["meets_psi"], true, "{a}");
+    assert_eq!(pmin["worst_case"]["meets_psi"], false, "{pmin}");
+    assert_eq!(pmax["worst_case"]["meets_psi"], true, "{pmax}");
+    assert!(f(a, &["per_robot", "exchanges"]) < f(pmax, &["per_robot", "exchanges"]), "{a}\n{pmax}");
+    // The periodic rates are the adaptive policy's own pseudo-frequency statistics.
+    assert!(f(pmin, &["trigger", "f_hz"]) < f(pmax, &["trigger", "f_hz"]));
+}
+
+/// Thesis Fig. 6.9: the guarantee trigger asks less often than the eigenvalue one at equal
+/// (lambda, psi) (thesis: 24-36 % fewer), and both meet the bound.
+#[test]
+fn guarantee_triggers_less_often_than_eigen() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/uwb_vs_eigen.ron", tmp.path(), &[]);
+    for pair in ["l0_3_p0_8", "l0_2_p0_9"] {
+        let g = cell(&sm, "base", &format!("guarantee_{pair}"));
+        let e = cell(&sm, "base", &format!("eigen_{pair}"));
+        let (rg, re) = (f(g, &["trigger_rate_hz"]), f(e, &["trigger_rate_hz"]));
+        // At least 15 % fewer (thesis 24-36 %); thousands of triggers make this far from noise.
+        assert!(rg < 0.85 * re, "{pair}: guarantee {rg} Hz vs eigen {re} Hz");
+        assert_eq!(g["worst_case"]["meets_psi"], true, "{g}");
+        assert_eq!(e["worst_case"]["meets_psi"], true, "{e}");
+    }
+}
+
+/// The fleet experiment's sweep in quick mode: TDMA never collides, ALOHA does once many
+/// tags share the channel, and outputs are identical for 1 and 2 threads.
+#[test]
+fn fleet_quick_collisions_and_determinism() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let one = tmp.path().join("one");
+    let sm = run_ok("experiments/uwb_fleet.ron", &one, &["--quick", "--threads", "1"]);
+    let coll = |v: &str, p: &str| f(cell(&sm, v, p), &["per_robot", "frames_collided"]);
+    assert_eq!(coll("tdma_ss_n200", "periodic_2hz"), 0.0);
+    assert!(coll("aloha_ss_n200", "periodic_2hz") > 0.0);
+    assert_eq!(coll("aloha_ss_n1", "periodic_2hz"), 0.0, "a lone tag cannot collide");
+    let two = tmp.path().join("two");
+    run_ok("experiments/uwb_fleet.ron", &two, &["--quick", "--threads", "2"]);
+    for file in ["summary.json", "runs.csv"] {
+        assert_eq!(
+            std::fs::read(one.join(file)).expect("read"),
+            std::fs::read(two.join(file)).expect("read"),
+            "{file}"
+        );
+    }
+}
