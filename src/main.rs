@@ -114,6 +114,9 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let loaded = load(&file, None, None)?;
             let prepared = Prepared::new(&loaded, quick).map_err(Error::from)?;
             print!("{}", batch::describe(&prepared));
+            for line in batch::check_study(&prepared)? {
+                println!("{line}");
+            }
             println!("ok: {} is valid", loaded.origin.display());
             Ok(())
         }

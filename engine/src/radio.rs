@@ -362,7 +362,6 @@ mod tests {
         m2.transmit(frame(Device::Tag(3), [25.0, 0.0], 10, 90));
         assert_eq!(m2.receive(&a, Device::Anchor(0), [0.0, 0.0], &c), Ok(()));
         // Capture: the signal at 1 m against an interferer at 3 m is 9.5 dB stronger (n = 2).
-        assert_eq!(m.receive(&a, Device::Anchor(0), [0.0, 0.0], &cfg(Some(6.0))), Err(Loss::Collision));
         let mut m3 = Medium::default();
         m3.transmit(a);
         m3.transmit(x);

@@ -285,9 +285,10 @@ struct TagState {
     trigger: Trigger,
     /// Its slot in TDMA (the order of robots carrying tags).
     slot: u32,
-    /// Offset of its radio's work from the encoder instants, ns: robots' clocks are not
-    /// synchronised, so fleets do not all transmit at the same nanosecond.
-    phase_ns: u64,
+    /// A round starts a random `0..round_jitter_ns` after the encoder sample that asked for it,
+    /// drawn anew for every round: robots' clocks are not synchronised and drift apart, so two
+    /// tags whose rounds collided once do not collide again in lockstep at every retry.
+    round_jitter_ns: u64,
     /// Crystal offset, ppm.
     clock_ppm: f64,
     /// Range noise, backoffs.
@@ -563,7 +564,6 @@ impl Simulation {
                         });
                     }
                     let mut rng = stream_for(cfg.seed, cfg.run, entity, "uwb");
-                    let phase_ns = rng.random_range(0..rc.odometry_period_ns);
                     let clock_ppm = radio_cfg.errors.draw_clock_offset_ppm(&mut rng);
                     // Periodic schedules of different robots are not aligned either.
                     let schedule_phase: f64 = rng.random();
@@ -571,7 +571,7 @@ impl Simulation {
                     Some(Box::new(TagState {
                         trigger: Trigger::with_phase(tc.trigger, schedule_phase),
                         slot: tags - 1,
-                        phase_ns,
+                        round_jitter_ns: rc.odometry_period_ns,
                         clock_ppm,
                         rng,
                         last_reading: None,
@@ -827,9 +827,19 @@ impl Simulation {
                 if r.odometry_period_ns != period_ns {
                     continue;
                 }
-                let reading = match r.odometry_step(poses[offset + k], t) {
-                    Ok(reading) => reading,
-                    Err((label, err)) => return Some((offset + k, label, err)),
+                let reading = if r.last_odometry_time == t && t != SimTime::ZERO {
+                    // A ranging fusion at this very instant already took this encoder sample
+                    // (a second one would span zero time); the trigger reuses the last
+                    // full-period reading.
+                    match r.tag.as_ref().and_then(|tag| tag.last_reading) {
+                        Some(reading) => reading,
+                        None => continue,
+                    }
+                } else {
+                    match r.odometry_step(poses[offset + k], t) {
+                        Ok(reading) => reading,
+                        Err((label, err)) => return Some((offset + k, label, err)),
+                    }
                 };
                 if let Some(tag) = r.tag.as_deref_mut() {
                     let (pose0, cov0) = (r.estimators[0].pose(), r.estimators[0].covariance());
@@ -924,7 +934,10 @@ impl Simulation {
             sink.event(t, &SimEvent::RangingRequested { robot: i });
             // TDMA slots are laid out by the infrastructure; the other schemes start when the
             // tag's own (unsynchronised) clock gets to it.
-            let delay = if matches!(cfg.access, Access::Tdma { .. }) { 0 } else { tag.phase_ns };
+            let delay = match cfg.access {
+                Access::Tdma { .. } => 0,
+                Access::Aloha | Access::Csma { .. } => tag.rng.random_range(0..tag.round_jitter_ns),
+            };
             self.queue.push(t.plus_nanos(delay), Phase::Sensor, Ev::RoundStart { robot: i });
         }
     }
@@ -956,7 +969,7 @@ impl Simulation {
                 self.queue.push(SimTime(t + cca_ns), Phase::Sensor, Ev::CcaEnd { robot });
             }
             Access::Tdma { slot_ns, slots } => {
-                let frame_ns = slot_ns * slots as u64;
+                let frame_ns = slot_ns.saturating_mul(slots as u64);
                 let own = (tag.slot % slots) as u64 * slot_ns;
                 let cycle = t / frame_ns * frame_ns;
                 let slot_start = cycle + own;
@@ -1000,7 +1013,11 @@ impl Simulation {
         let window = 1u64 << round.backoff_exp;
         round.backoff_exp = (round.backoff_exp + 1).min(max_be);
         let units = tag.rng.random_range(0..window);
-        self.queue.push(SimTime(t + units * backoff_unit_ns), Phase::Sensor, Ev::ExchangeStart { robot });
+        self.queue.push(
+            SimTime(t.saturating_add(units.saturating_mul(backoff_unit_ns))),
+            Phase::Sensor,
+            Ev::ExchangeStart { robot },
+        );
     }
 
     /// The tag sends the poll of its next exchange now.

@@ -234,13 +234,13 @@ fn uwb_keeps_the_final_error_far_below_odometry_only() {
     let mean_odo = errs.iter().map(|e| e.1).sum::<f64>() / n;
     // Odometry only: the 0.05 rad initial heading error alone moves the robot ~0.3 m sideways
     // over 6 m; measured mean 0.33 m. With UWB the last fix (at ~10 s) leaves a few cm and 2 m of
-    // dead reckoning; measured mean 0.067 m. Asserted: the UWB mean below lambda / 2 and below a
+    // dead reckoning; measured mean 0.069 m. Asserted: the UWB mean below lambda / 2 and below a
     // quarter of the odometry-only mean (both hold with a margin of ~1.2x; a filter that ignored
     // the ranges would give equal means, one that diverged a larger one).
     assert!(mean_uwb < 0.5 * LAMBDA_M, "UWB final error {mean_uwb:.3} m");
     assert!(mean_uwb < 0.25 * mean_odo, "UWB {mean_uwb:.3} m vs odometry only {mean_odo:.3} m");
     // Seed by seed the same odometry noise is drawn until the first fix, so the runs really differ
-    // by the ranges: in most runs the fused estimate ends closer (measured 19 of 20).
+    // by the ranges: in most runs the fused estimate ends closer (measured 20 of 20).
     let better = errs.iter().filter(|e| e.0 < e.1).count();
     assert!(better >= 16, "UWB better in only {better} of 20 runs");
 }
@@ -284,7 +284,7 @@ fn guarantee_trigger_meets_psi_at_the_worst_instant() {
         assert!((p - PSI).abs() < 0.01, "Pr at fusion {p:.4}, psi {PSI}");
     }
     // The filter is consistent here: its predicted probability and the frequency agree to the
-    // Monte Carlo margin (measured 0.750 predicted vs 0.722 observed).
+    // Monte Carlo margin (measured 0.750 predicted vs 0.740 observed).
     let predicted = pooled.iter().sum::<f64>() / pooled.len() as f64;
     assert!((frac - predicted).abs() < margin, "observed {frac:.3} vs predicted {predicted:.3}");
 }
@@ -300,7 +300,7 @@ fn periodic_trigger_requests_at_its_rate() {
     let requested = times.len();
     // Due every P = 333.333 ms from (1 + phi) P, phi in [0, 1) a per-robot schedule phase; each
     // due time <= 15 s is served by the first 50 Hz encoder sample at or after it. A round takes
-    // < 25 ms (radio phase offset < 20 ms + 5 x 0.53 ms), far shorter than P, so none is dropped:
+    // < 25 ms (random start offset < 20 ms + 5 x 0.53 ms), far shorter than P, so none is dropped:
     // rate x duration - phi requests, i.e. 44 or 45.
     assert!((44..=45).contains(&requested), "{requested} requests at 3 Hz in 15 s");
     // Consecutive requests are one period apart, to within one encoder step either way.
@@ -459,7 +459,7 @@ fn ds_twr_sends_three_frames_and_cancels_the_clock_drift_that_biases_ss_twr() {
     // ~0.7 m; DS-TWR leaves tau (e_tag + e_anchor) / 2, sub-micrometre. With ~75 ranges per anchor
     // of sigma 0.1 m, a mean has a standard error of 0.012 m: DS means must be within 0.04 m
     // (3.4 SE), and at least one SS anchor must be biased by more than 0.3 m (25 SE; measured
-    // for this seed: SS means -0.26, 0.74, 0.04, 1.14, -0.68 m, DS within 0.018 m).
+    // for this seed: SS means -0.98, 0.01, -0.67, 0.41, -1.40 m, DS within 0.012 m).
     let ds = range_errors(&ds_ev, 5);
     let ss = range_errors(&ss_ev, 5);
     assert!(ds.iter().chain(&ss).all(|(_, n)| *n >= 70), "every anchor ranged: {ds:?} {ss:?}");
@@ -596,8 +596,8 @@ fn crowd(seed: u64, threads: usize) -> (RadioReport, Vec<(SimTime, SimEvent)>) {
 fn a_crowd_split_over_threads_gives_the_same_run() {
     let a = crowd(21, 1);
     let b = crowd(21, 2);
-    // Measured: 119 041 rounds (guarantee tags whose rounds fail ask again at the next encoder
-    // sample), 211 010 exchanges, 509 ranges; the channel is saturated, which is the point: CSMA
+    // Measured: 117 871 rounds (guarantee tags whose rounds fail ask again at the next encoder
+    // sample), 207 942 exchanges, 467 ranges; the channel is saturated, which is the point: CSMA
     // backoffs draw from the tags' streams and collisions depend on every frame's timing.
     assert!(total(&a.0, |s| s.ranges) > 0 && total(&a.0, |s| s.rounds) >= 2050, "the crowd ranged");
     assert!(a == b, "threads 1 and 2 differ");
@@ -696,65 +696,60 @@ fn inconsistent_radio_settings_are_rejected_with_the_field_named() {
     }
 }
 
-#[test]
-fn diag_fleet() {
+/// Two identical robots side by side (1.6 m apart) on the thesis's straight run: their
+/// covariances grow alike, so their guarantee triggers fire at the same encoder samples.
+fn twins(seed: u64, access: Access) -> (Events, RadioReport) {
     let world = uwb_arena();
-    let mut cfg = radio(&world, TwrScheme::SsTwr, Access::Aloha);
-    cfg.errors = RangeErrorModel::default();
-    let (cols, spacing, n) = (15usize, 0.6, 200usize);
-    let rows = n.div_ceil(cols);
-    let (x0, y0) = (-2.65 - 0.5 * spacing * (cols - 1) as f64, -0.5 * spacing * (rows - 1) as f64);
-    let mut b = Simulation::builder(world.clone()).seed(70).duration_s(150.0).radio(cfg);
-    for i in 0..n {
-        let (cx, cy) = (x0 + spacing * (i % cols) as f64, y0 + spacing * (i / cols) as f64);
-        let start = Pose::new(cx, cy - 0.1, 0.0);
-        let drive = Drive::circle(&start, 0.1, 0.25, false).unwrap();
-        let mut r = RobotConfig::new(
-            format!("r{i}"),
-            Body::Unicycle(Unicycle {
-                wheel_radius_left_m: 0.05,
-                wheel_radius_right_m: 0.05,
-                track_width_m: 0.3,
-                k_left_sqrt_m: 0.04,
-                k_right_sqrt_m: 0.04,
-                encoder_ticks_per_rev: None,
-            }),
-            start,
-            drive,
-        );
-        r.estimators = vec![EstimatorSpec::ukf_default()];
-        r.odometry_period_ns = 20_000_000;
-        r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.0025));
-        r.tag = Some(TagConfig { trigger: TriggerSpec::Periodic { f_hz: 2.0 } });
-        b = b.robot(r);
-    }
-    let mut sim = b.build().unwrap();
-    struct S(Vec<(SimTime, SimEvent)>);
-    impl Sink for S {
-        fn event(&mut self, t: SimTime, e: &SimEvent) {
-            match e {
-                SimEvent::Ranging { robot: 104, .. } | SimEvent::RangingDone { robot: 104, .. } => {
-                    self.0.push((t, e.clone()))
-                }
-                _ => {}
+    let robots = [-1.0, -2.6]
+        .iter()
+        .enumerate()
+        .map(|(i, y)| {
+            let start = Pose::new(-4.5, *y, 0.0);
+            let mut r = robot(
+                &format!("r{i}"),
+                start,
+                Drive::straight(&start, 0.5, Some(6.0)).expect("valid drive"),
+                Some(GUARANTEE),
+            );
+            r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.0025));
+            r
+        })
+        .collect();
+    let cfg = radio(&world, TwrScheme::SsTwr, access);
+    let (sim, ev) = run(world, robots, Some(cfg), seed, 15.0, 1);
+    (ev, sim.radio_report().expect("a radio system"))
+}
+
+#[test]
+fn tags_that_collide_once_do_not_collide_in_lockstep_forever() {
+    // Regression: every round used to start at the same fixed offset of its tag from the encoder
+    // instants, so two tags whose triggers fire at the same samples and whose offsets were closer
+    // than one exchange collided in every round, and the guarantee trigger retried at every
+    // sample for ever (seed 18 here: 564 rounds each, 2815 collided frames, not one range in 11 s).
+    // With a fresh start offset per round, a retry collides again with probability ~0.25 (the
+    // 2.6 ms round against the 20 ms spread), so 10 retries (200 ms) without a fix happen with
+    // probability ~1e-6 per robot.
+    for access in [Access::Aloha, CSMA] {
+        for seed in 0..30 {
+            let (ev, report) = twins(seed, access.clone());
+            for robot in 0..2 {
+                let requested = ev.0.iter().find(|(_, e)| *e == SimEvent::RangingRequested { robot }).map(|(t, _)| t.0);
+                let fixed = ev.0.iter().find_map(|(t, e)| match e {
+                    SimEvent::RangingDone { robot: r, ranges, .. } if *r == robot && *ranges > 0 => Some(t.0),
+                    _ => None,
+                });
+                let (Some(requested), Some(fixed)) = (requested, fixed) else {
+                    panic!("{access:?} seed {seed} robot {robot}: requested {requested:?}, first fix {fixed:?}");
+                };
+                assert!(
+                    fixed - requested < 200_000_000,
+                    "{access:?} seed {seed} robot {robot}: first fix after {} ms",
+                    (fixed - requested) / 1_000_000
+                );
+                // Two rounds per run, as for one robot alone; a few more when a retry was needed.
+                let rounds = tag(&report, robot).rounds;
+                assert!((2..=6).contains(&rounds), "{access:?} seed {seed} robot {robot}: {rounds} rounds");
             }
         }
     }
-    let mut s = S(vec![]);
-    let res = sim.run(0, &mut s);
-    println!("{res:?}");
-    for (t, e) in s.0.iter().rev().take(60).rev() {
-        match e {
-            SimEvent::RangingDone { ranges, truth, before, .. } => {
-                let b = before.first().map(|b| (b.pose, b.covariance.diagonal()));
-                println!("{} done ranges {ranges} truth {truth:?} before {b:?}", t.as_secs_f64());
-            }
-            SimEvent::Ranging { anchor, anchor_position, tag_position, range_m, .. } => {
-                let tr = (anchor_position[0] - tag_position[0]).hypot(anchor_position[1] - tag_position[1]);
-                println!("{} a{anchor} {range_m:?} true {tr:.3}", t.as_secs_f64());
-            }
-            _ => {}
-        }
-    }
-    panic!();
 }

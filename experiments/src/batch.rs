@@ -371,6 +371,15 @@ pub fn default_out_dir(name: &str) -> PathBuf {
     PathBuf::from("out").join(name)
 }
 
+/// Checks what the study will build beyond [`Prepared`] (a tracking study's cells) without
+/// running anything, and returns extra lines for `locus check`.
+pub fn check_study(prepared: &Prepared) -> Result<Vec<String>> {
+    match &prepared.experiment.study {
+        StudySpec::Consistency(_) => Ok(Vec::new()),
+        StudySpec::Tracking(p) => Tracking::check(prepared, p),
+    }
+}
+
 /// A line-per-item description of what `prepared` would run (for `locus check`).
 pub fn describe(prepared: &Prepared) -> String {
     let e = &prepared.experiment;

@@ -531,14 +531,24 @@ impl RadioSpec {
     }
 }
 
+/// A positive time in microseconds of at most one second (longer MAC timings are mistakes,
+/// and bounding them keeps every nanosecond product far from overflow).
+fn at_most_a_second(field: &str, us: f64) -> Result<(), InputError> {
+    positive(field, us)?;
+    if us > 1e6 {
+        return Err(InputError::field(field, format!("must be at most 1 s (1e6 us), got {us} us")));
+    }
+    Ok(())
+}
+
 impl AccessSpec {
     fn validate(&self, field: &str) -> Result<(), InputError> {
         match self {
             AccessSpec::Aloha => Ok(()),
             AccessSpec::Csma { cca_us, backoff_unit_us, min_be, max_be, .. } => {
-                positive(&format!("{field}.cca_us"), *cca_us)?;
+                at_most_a_second(&format!("{field}.cca_us"), *cca_us)?;
                 if let Some(u) = backoff_unit_us {
-                    positive(&format!("{field}.backoff_unit_us"), *u)?;
+                    at_most_a_second(&format!("{field}.backoff_unit_us"), *u)?;
                 }
                 if min_be > max_be || *max_be > 16 {
                     return Err(InputError::field(
@@ -549,11 +559,15 @@ impl AccessSpec {
                 Ok(())
             }
             AccessSpec::Tdma { slot_us, slots } => {
-                positive(&format!("{field}.slot_us"), *slot_us)?;
-                if *slots == Some(0) {
-                    return Err(InputError::field(format!("{field}.slots"), "must be at least 1"));
+                at_most_a_second(&format!("{field}.slot_us"), *slot_us)?;
+                match slots {
+                    Some(0) => Err(InputError::field(format!("{field}.slots"), "must be at least 1")),
+                    Some(n) if *n as usize > MAX_FLEET => Err(InputError::field(
+                        format!("{field}.slots"),
+                        format!("must be at most {MAX_FLEET}, got {n}"),
+                    )),
+                    _ => Ok(()),
                 }
-                Ok(())
             }
         }
     }

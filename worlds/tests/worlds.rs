@@ -21,7 +21,8 @@ fn every_builtin_loads_and_its_anchors_and_doors_are_free() {
                 assert!(w.clearance(*d) >= 0.5 - 1e-9, "{name}: door of {} at {d:?}", r.name);
             }
         }
-        assert!(!w.walls().is_empty(), "{name} has walls");
+        // Every built-in but the open hall (fleets around the UWB anchors) has walls.
+        assert!(*name == "uwb_hall" || !w.walls().is_empty(), "{name} has walls");
     }
 }
 

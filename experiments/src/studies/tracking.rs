@@ -192,6 +192,35 @@ impl Tracking {
     /// Builds every cell; `Matched` policies are resolved by simulating their reference
     /// policy over the calibration runs (in every process alike, so shards agree).
     pub fn new(prepared: &Prepared, params: &TrackingParams) -> Result<Self> {
+        let mut study = Self::cells_only(prepared, params)?;
+        study.resolve_matched(prepared)?;
+        Ok(study)
+    }
+
+    /// Checks every cell (fleet layouts, variant overrides, radio settings) without simulating
+    /// anything; `Matched` rates are not resolved. Returns a one-line description per variant.
+    pub fn check(prepared: &Prepared, params: &TrackingParams) -> Result<Vec<String>> {
+        let study = Self::cells_only(prepared, params)?;
+        Ok(study
+            .variants
+            .iter()
+            .enumerate()
+            .map(|(vi, v)| {
+                let c = study.cells.iter().find(|c| c.variant == vi).expect("every variant has cells");
+                format!(
+                    "  variant {}: {} robot(s), {:?}, {:?}, exchange {:.1} us, {} policies",
+                    v.name,
+                    c.robots.len(),
+                    c.radio.twr,
+                    c.radio.access,
+                    c.radio.exchange().map(|e| e.duration_ns as f64 / 1e3).unwrap_or(f64::NAN),
+                    study.params.policies.len()
+                )
+            })
+            .collect())
+    }
+
+    fn cells_only(prepared: &Prepared, params: &TrackingParams) -> Result<Self> {
         let exp = &prepared.experiment;
         let radio_spec = exp
             .radio
@@ -227,9 +256,7 @@ impl Tracking {
                 cells.push(Cell { variant: vi, policy: pi, trigger, robots: robots.clone(), radio: radio.clone() });
             }
         }
-        let mut study = Self { params: params.clone(), variants, cells };
-        study.resolve_matched(prepared)?;
-        Ok(study)
+        Ok(Self { params: params.clone(), variants, cells })
     }
 
     /// The robots of variant `v`: the experiment's, with its overrides, or a fleet of copies
