@@ -65,6 +65,10 @@ struct RunArgs {
     /// Override the number of Monte Carlo runs.
     #[arg(long)]
     runs: Option<usize>,
+    /// The dataset directory of an experiment on a recorded dataset (`world: Ewap(...)`),
+    /// instead of the one written in the file (e.g. the EWAP `seq_eth` directory).
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -111,7 +115,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run(args) => run(args),
         Command::Check { file, quick } => {
-            let loaded = load(&file, None, None)?;
+            let loaded = load(&file, None, None, None)?;
             let prepared = Prepared::new(&loaded, quick).map_err(Error::from)?;
             print!("{}", batch::describe(&prepared));
             for line in batch::check_study(&prepared)? {
@@ -144,7 +148,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
 }
 
 /// Loads an experiment file, or a shipped experiment by name when no such file exists.
-fn load(file: &str, seed: Option<u64>, runs: Option<usize>) -> anyhow::Result<LoadedExperiment> {
+fn load(file: &str, seed: Option<u64>, runs: Option<usize>, data: Option<PathBuf>) -> anyhow::Result<LoadedExperiment> {
     let path = Path::new(file);
     let shipped = if path.exists() || file.contains(std::path::MAIN_SEPARATOR) { None } else { shipped::find(file) };
     let loaded = match shipped {
@@ -161,7 +165,9 @@ fn load(file: &str, seed: Option<u64>, runs: Option<usize>) -> anyhow::Result<Lo
         }
         None => LoadedExperiment::from_file(path).map_err(Error::from)?,
     };
-    let loaded = loaded.with_overrides(Overrides { seed, runs }).map_err(Error::from)?;
+    // A relative --data is relative to the working directory, like every other CLI path.
+    let data = data.map(|d| std::fs::canonicalize(&d).unwrap_or(d));
+    let loaded = loaded.with_overrides(Overrides { seed, runs, data }).map_err(Error::from)?;
     Ok(loaded)
 }
 
@@ -175,7 +181,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     if args.rerun && args.rrd.is_some() {
         return Err(Error::from(InputError::msg("use either --rrd PATH or --rerun, not both")).into());
     }
-    let loaded = load(&args.file, args.seed, args.runs)?;
+    let loaded = load(&args.file, args.seed, args.runs, args.data.clone())?;
     let prepared = Prepared::new(&loaded, args.quick).map_err(Error::from)?;
     let out = args.out.clone().unwrap_or_else(|| batch::default_out_dir(&prepared.experiment.name));
 
@@ -192,6 +198,8 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut rerun = rerun.map(|sink| match &prepared.experiment.study {
         locus_experiments::schema::Study::Tracking(p) => sink.with_guarantee_radius(p.lambda_m),
         locus_experiments::schema::Study::Consistency(p) => sink.with_guarantee_radius(p.lambda_m),
+        // The placement bounds u_p by xi; Pr[||e|| < xi] is the matching probability to plot.
+        locus_experiments::schema::Study::Placement(p) => sink.with_guarantee_radius(p.xi_m),
     });
     #[cfg(not(feature = "rerun"))]
     if args.rrd.is_some() || args.rerun {

@@ -508,6 +508,12 @@ impl RerunSink {
                 });
                 return track.log_links(rec);
             }
+            SimEvent::LandmarkDetected { robot, landmark, .. } => EventNote {
+                robot: *robot,
+                level: TextLogLevel::INFO,
+                text: format!("{} detected landmark {landmark}", name(*robot)),
+                marker: Some(("landmark", REQUEST_COLOR)),
+            },
             SimEvent::RangingDone { robot, requested, asked, ranges, .. } => {
                 let Some(track) = state.robots.get(*robot).and_then(Option::as_ref) else {
                     return Ok(());

@@ -22,6 +22,6 @@ pub mod telemetry;
 pub mod time;
 
 pub use radio::{Access, RadioConfig, RadioReport, TagStats};
-pub use sim::{EngineError, RobotConfig, RunReport, SimConfig, Simulation, SimulationBuilder, TagConfig};
+pub use sim::{CameraConfig, EngineError, RobotConfig, RunReport, SimConfig, Simulation, SimulationBuilder, TagConfig};
 pub use telemetry::{EstimateSample, NullSink, RobotInfo, RobotSample, SimEvent, Sink, Tee};
 pub use time::SimTime;

@@ -11,6 +11,8 @@ use locus_robots::estimators::{Estimator, EstimatorError, EstimatorSpec};
 use locus_robots::kinematics::{Body, OdometryInput};
 use locus_robots::triggers::{Trigger, TriggerSpec};
 use locus_sensors::RangeToPoints;
+use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
+use locus_sensors::rgbd::RgbdCamera;
 use locus_sensors::uwb::{Exchange, TwrScheme};
 use locus_worlds::{Pose, World};
 use nalgebra::{DVector, Matrix3, Vector3};
@@ -44,6 +46,21 @@ pub struct RobotConfig {
     /// A UWB tag ranging against the anchors when its trigger asks (needs
     /// [`SimConfig::radio`]).
     pub tag: Option<TagConfig>,
+    /// Cameras looking for landmarks (and walls) at every encoder sample.
+    pub camera: Option<CameraConfig>,
+}
+
+/// A robot's landmark camera (thesis 4.1.2) and optional RGB-D wall sensor (4.6.1), read at
+/// every encoder sample after the prediction.
+#[derive(Clone, Debug)]
+pub struct CameraConfig {
+    /// The ArUco detector: SDA, mount, miss probability, pose-fix covariance `N`.
+    pub aruco: ArucoCamera,
+    /// The deployed landmarks (shared by every robot).
+    pub landmarks: Arc<LandmarkIndex>,
+    /// The RGB-D camera measuring wall faces in its SDA (fused by the EKF and UKF; the NBE
+    /// uses pose fixes only).
+    pub rgbd: Option<RgbdCamera>,
 }
 
 /// A robot's UWB tag.
@@ -69,6 +86,7 @@ impl RobotConfig {
             control_period_ns: 10_000_000,
             noise_entity: None,
             tag: None,
+            camera: None,
         }
     }
 }
@@ -278,6 +296,19 @@ struct RobotState {
     samples: Vec<EstimateSample>,
     /// Boxed: fleets without UWB keep their per-robot state small.
     tag: Option<Box<TagState>>,
+    camera: Option<Box<CameraState>>,
+}
+
+/// A robot's cameras in a run.
+struct CameraState {
+    cfg: CameraConfig,
+    /// Detection draws (misses, pose noise) and wall-measurement noise.
+    rng: ChaCha8Rng,
+    /// Landmarks in view (reused buffer).
+    visible: Vec<u32>,
+    /// A detection made during the (parallel) encoder pass, reported after it:
+    /// (landmark, estimates just before the fix).
+    detected: Option<(u32, Vec<EstimateSample>)>,
 }
 
 /// A tag's state in a run.
@@ -402,6 +433,8 @@ pub struct Simulation {
     poses: Vec<Pose>,
     queue: EventQueue<Ev>,
     radio: Option<RadioState>,
+    /// Whether any robot has a camera (detections are reported after each encoder pass).
+    has_cameras: bool,
     now: SimTime,
     events: u64,
     physics_ticks: u64,
@@ -581,6 +614,27 @@ impl Simulation {
                     }))
                 }
             };
+            let camera = match &rc.camera {
+                None => None,
+                Some(cc) => {
+                    cc.aruco.validate().map_err(|e| EngineError::Config {
+                        field: format!("robots[{index}].camera.{}", e.field),
+                        message: e.message,
+                    })?;
+                    if let Some(rgbd) = &cc.rgbd {
+                        rgbd.validate().map_err(|e| EngineError::Config {
+                            field: format!("robots[{index}].camera.rgbd.{}", e.field),
+                            message: e.message,
+                        })?;
+                    }
+                    Some(Box::new(CameraState {
+                        cfg: cc.clone(),
+                        rng: stream_for(cfg.seed, cfg.run, entity, "camera"),
+                        visible: Vec::new(),
+                        detected: None,
+                    }))
+                }
+            };
             infos.push(RobotInfo {
                 index,
                 name: rc.name.clone(),
@@ -611,8 +665,10 @@ impl Simulation {
                 finished: false,
                 just_finished: false,
                 tag,
+                camera,
             });
         }
+        let has_cameras = states.iter().any(|r| r.camera.is_some());
         let mut sim = Self {
             contacts: vec![0; states.len()],
             cfg,
@@ -621,6 +677,7 @@ impl Simulation {
             robots: states,
             infos,
             poses: Vec::new(),
+            has_cameras,
             queue: EventQueue::new(),
             radio,
             now: SimTime::ZERO,
@@ -759,6 +816,9 @@ impl Simulation {
             }
             Ev::Odometry { period_ns } => {
                 self.odometry(period_ns)?;
+                if self.has_cameras {
+                    self.report_detections(sink);
+                }
                 if self.radio.is_some() {
                     self.open_rounds(sink);
                 }
@@ -822,6 +882,7 @@ impl Simulation {
     fn odometry(&mut self, period_ns: u64) -> Result<(), EngineError> {
         let t = self.now;
         let poses = &self.poses;
+        let world: &World = &self.world;
         let work = |chunk: &mut [RobotState], offset: usize| -> Option<(usize, String, EstimatorError)> {
             for (k, r) in chunk.iter_mut().enumerate() {
                 if r.odometry_period_ns != period_ns {
@@ -841,6 +902,11 @@ impl Simulation {
                         Err((label, err)) => return Some((offset + k, label, err)),
                     }
                 };
+                if r.camera.is_some()
+                    && let Err((label, err)) = r.look(world, &poses[offset + k])
+                {
+                    return Some((offset + k, label, err));
+                }
                 if let Some(tag) = r.tag.as_deref_mut() {
                     let (pose0, cov0) = (r.estimators[0].pose(), r.estimators[0].covariance());
                     let decision = tag.trigger.decide(t.0, &r.body, &pose0, &cov0, &reading);
@@ -905,8 +971,57 @@ impl RobotState {
     }
 }
 
+impl RobotState {
+    /// The cameras at this encoder sample, with the body truly at `truth`: a landmark in view
+    /// that is not missed gives a pose fix (every estimator; the NBE resets to it), then the
+    /// wall faces in the RGB-D camera's view are fused by the Bayesian estimators.
+    fn look(&mut self, world: &World, truth: &Pose) -> Result<(), (String, EstimatorError)> {
+        let Some(cam) = self.camera.as_deref_mut() else { return Ok(()) };
+        cam.cfg.aruco.visible(world, &cam.cfg.landmarks, truth, &mut cam.visible);
+        // Each landmark in view is detected independently; one detection gives the fix.
+        let mut fix = None;
+        for &l in &cam.visible {
+            if let Some(z) = cam.cfg.aruco.detect(truth, &mut cam.rng) {
+                fix = Some((l, z));
+                break;
+            }
+        }
+        if let Some((landmark, z)) = fix {
+            let before: Vec<EstimateSample> =
+                self.estimators.iter().map(|e| EstimateSample { pose: e.pose(), covariance: e.covariance() }).collect();
+            let model = cam.cfg.aruco.model();
+            for (e, label) in self.estimators.iter_mut().zip(&self.labels) {
+                e.update(&model, &z).map_err(|err| (label.clone(), err))?;
+            }
+            cam.detected = Some((landmark, before));
+        }
+        if let Some(rgbd) = &cam.cfg.rgbd {
+            let walls = rgbd.visible_walls(world, truth);
+            if !walls.is_empty() {
+                let model = rgbd.model(&walls);
+                let z = rgbd.measure(&walls, truth, &mut cam.rng);
+                for (e, label) in self.estimators.iter_mut().zip(&self.labels) {
+                    e.update(&model, &z).map_err(|err| (label.clone(), err))?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The UWB side of the event loop: ranging rounds, exchanges, frames on the medium.
 impl Simulation {
+    /// Reports the landmark detections of the last encoder pass (made in parallel, reported
+    /// in robot order).
+    fn report_detections(&mut self, sink: &mut dyn Sink) {
+        let t = self.now;
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            if let Some((landmark, before)) = r.camera.as_deref_mut().and_then(|c| c.detected.take()) {
+                sink.event(t, &SimEvent::LandmarkDetected { robot: i, landmark, truth: self.poses[i], before });
+            }
+        }
+    }
+
     /// Opens a round for every tag whose trigger asked at this encoder sample.
     fn open_rounds(&mut self, sink: &mut dyn Sink) {
         let t = self.now;

@@ -84,6 +84,17 @@ pub enum SimEvent {
         /// anchor, channel access failure).
         range_m: Option<f64>,
     },
+    /// A landmark in a robot's camera view was detected and its pose fix fused.
+    LandmarkDetected {
+        /// The robot.
+        robot: usize,
+        /// Landmark index (in the deployment's order).
+        landmark: u32,
+        /// Ground truth at the detection.
+        truth: Pose,
+        /// Every estimator's belief just before the fix (thesis Fig. 4.11's errors).
+        before: Vec<EstimateSample>,
+    },
     /// A ranging round ended; when it delivered ranges they were fused right after.
     RangingDone {
         /// The robot.

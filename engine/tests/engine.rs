@@ -53,6 +53,7 @@ fn robot(name: &str, start: Pose, drive: Drive, k: f64) -> RobotConfig {
         control_period_ns: 10_000_000,
         noise_entity: None,
         tag: None,
+        camera: None,
     }
 }
 

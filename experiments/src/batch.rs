@@ -2,6 +2,7 @@
 
 use crate::error::{Error, InputError, Result};
 use crate::output::{self, fmt_f64};
+use crate::placement::study::Placement;
 use crate::schema::{LoadedExperiment, Overrides, Study as StudySpec};
 use crate::setup::Prepared;
 use crate::studies::{Report, Study, consistency::Consistency, tracking::Tracking};
@@ -109,6 +110,7 @@ pub fn run(prepared: &Prepared, out_dir: &Path, opts: BatchOptions<'_>) -> Resul
     match &prepared.experiment.study {
         StudySpec::Consistency(p) => run_study(&Consistency { params: p.clone() }, prepared, out_dir, opts),
         StudySpec::Tracking(p) => run_study(&Tracking::new(prepared, p)?, prepared, out_dir, opts),
+        StudySpec::Placement(p) => run_study(&Placement::new(prepared, p)?, prepared, out_dir, opts),
     }
 }
 
@@ -130,7 +132,7 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
             origin: prepared.loaded.origin.clone(),
             base_dir: prepared.loaded.base_dir.clone(),
             source: prepared.loaded.source.clone(),
-            overrides: prepared.loaded.overrides,
+            overrides: prepared.loaded.overrides.clone(),
             shard,
             runs: total,
             first_run: range.start,
@@ -269,6 +271,10 @@ fn write_report(prepared: &Prepared, out_dir: &Path, report: Report) -> Result<V
         output::write_atomic(&out_dir.join(&rel), svg.as_bytes())?;
         files.push(rel);
     }
+    for (name, contents) in report.files {
+        output::write_atomic(&out_dir.join(&name), &contents)?;
+        files.push(PathBuf::from(name));
+    }
     Ok(files)
 }
 
@@ -313,6 +319,7 @@ pub fn merge(dirs: &[PathBuf], out_dir: Option<&Path>) -> Result<(PathBuf, Vec<P
     match &prepared.experiment.study {
         StudySpec::Consistency(p) => merge_study(&Consistency { params: p.clone() }, &prepared, shards, out_dir),
         StudySpec::Tracking(p) => merge_study(&Tracking::new(&prepared, p)?, &prepared, shards, out_dir),
+        StudySpec::Placement(p) => merge_study(&Placement::new(&prepared, p)?, &prepared, shards, out_dir),
     }
 }
 
@@ -377,6 +384,9 @@ pub fn check_study(prepared: &Prepared) -> Result<Vec<String>> {
     match &prepared.experiment.study {
         StudySpec::Consistency(_) => Ok(Vec::new()),
         StudySpec::Tracking(p) => Tracking::check(prepared, p),
+        // Building the placement generates every path and clause: `check` stops at the
+        // schema and the world.
+        StudySpec::Placement(_) => Ok(Vec::new()),
     }
 }
 

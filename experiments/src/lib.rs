@@ -10,6 +10,7 @@
 pub mod batch;
 pub mod error;
 pub mod output;
+pub mod placement;
 pub mod plot;
 pub mod ronpath;
 pub mod schema;

@@ -78,6 +78,9 @@ pub struct Quick {
     /// Duration in quick mode, s (default: min(duration_s, 10)).
     #[serde(default)]
     pub duration_s: Option<f64>,
+    /// At most this many paths in each path set of a placement study in quick mode.
+    #[serde(default)]
+    pub paths: Option<usize>,
 }
 
 /// One robot.
@@ -135,6 +138,9 @@ impl Default for InitialSigma {
 }
 
 /// What to measure.
+// Placement parameters (cameras, path sets) are several hundred bytes; one `Study` exists per
+// experiment, so boxing would only add noise to every match.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum Study {
     /// Odometry-only consistency: do predicted covariances match the real error?
@@ -142,6 +148,9 @@ pub enum Study {
     /// UWB tracking (thesis ch. 6): encoders fused with triggered ranging rounds; policies
     /// compared on the same odometry noise.
     Tracking(TrackingParams),
+    /// Landmark placement (thesis ch. 4): fewest ArUco landmarks keeping u_p <= xi along
+    /// every expected path; validated by simulating held-out paths.
+    Placement(PlacementParams),
 }
 
 impl Study {
@@ -150,6 +159,7 @@ impl Study {
         match self {
             Study::Consistency(_) => "consistency",
             Study::Tracking(_) => "tracking",
+            Study::Placement(_) => "placement",
         }
     }
 
@@ -158,8 +168,127 @@ impl Study {
     pub fn compares_estimates_at_log_samples(&self) -> bool {
         match self {
             Study::Consistency(_) | Study::Tracking(_) => true,
+            // The placement study lays out its own validation runs.
+            Study::Placement(_) => false,
         }
     }
+}
+
+/// Parameters of the placement study.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlacementParams {
+    /// Target uncertainty `xi`, m (thesis: 0.8); must be at least `u_p(N)`.
+    pub xi_m: f64,
+    /// The platform: its odometry model (a FriWalk: `E` and the period `t_s`).
+    pub body: Body,
+    /// The landmark camera (SDA, mount, miss probability, `N`).
+    #[serde(default)]
+    pub camera: locus_sensors::camera::ArucoCamera,
+    /// An RGB-D camera measuring walls (thesis 4.6.1): clause generation propagates with an
+    /// EKF that uses them.
+    #[serde(default)]
+    pub rgbd: Option<locus_sensors::rgbd::RgbdCamera>,
+    /// With `rgbd`, also place without it (thesis Table 4.6's two rows).
+    #[serde(default)]
+    pub compare_without_rgbd: bool,
+    /// Candidate lattice spacing, m (default: from the SDA's inscribed circle, so every
+    /// pose sees a candidate where the floor allows).
+    #[serde(default)]
+    pub candidate_spacing_m: Option<f64>,
+    /// Polygons where no landmark may be placed.
+    #[serde(default)]
+    pub no_landmark_zones: Vec<Vec<[f64; 2]>>,
+    /// The paths the placement must serve.
+    pub paths: PathSet,
+    /// Held-out paths simulated with the chosen deployment (default: none; `Recorded` paths
+    /// hold out their test split automatically).
+    #[serde(default)]
+    pub validation: Option<PathSet>,
+    /// Cover counters n to place for (thesis Table 4.6: 1..7; default [1]).
+    #[serde(default = "default_cover_counters")]
+    pub cover_counters: Vec<u32>,
+    /// With a miss probability: find the smallest n with 1 - zeta(m_i, n) > this for every
+    /// path (thesis (4.8), nu_d).
+    #[serde(default)]
+    pub detection_confidence: Option<f64>,
+    /// Time limit of the exact MILP per cover counter, s (default 10).
+    #[serde(default = "default_exact_time_limit_s")]
+    pub exact_time_limit_s: f64,
+    /// Random-deployment densities (fractions of the candidates) for the baseline of thesis
+    /// Fig. 4.5.
+    #[serde(default)]
+    pub random_fractions: Vec<f64>,
+    /// Random deployments per density (default 50).
+    #[serde(default = "default_random_repeats")]
+    pub random_repeats: usize,
+}
+
+fn default_cover_counters() -> Vec<u32> {
+    vec![1]
+}
+fn default_exact_time_limit_s() -> f64 {
+    10.0
+}
+fn default_random_repeats() -> usize {
+    50
+}
+
+/// Where a placement study's paths come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PathSet {
+    /// Planner paths between random points of two different rooms (thesis 4.4.1).
+    Planner {
+        /// Number of paths.
+        count: usize,
+        /// Cruise speed, m/s (default 1.0).
+        #[serde(default = "default_walk_mps")]
+        speed_mps: f64,
+        /// Seed offset from the experiment seed (validation sets use another one).
+        #[serde(default)]
+        seed_offset: u64,
+    },
+    /// Straight paths along a corridor room, both directions, uniformly spaced (thesis 4.6.3).
+    Corridor {
+        /// Number of paths.
+        count: usize,
+        /// The corridor room of the world (default "corridor").
+        #[serde(default = "default_corridor_room")]
+        room: String,
+        /// Distance kept from the walls and the ends, m (default 0.5).
+        #[serde(default = "default_margin_m")]
+        margin_m: f64,
+        /// Cruise speed, m/s (default 1.0).
+        #[serde(default = "default_walk_mps")]
+        speed_mps: f64,
+    },
+    /// Social-force pedestrians walking the corridor in both directions (thesis 4.4).
+    SocialForce {
+        /// Number of paths.
+        count: usize,
+        /// The corridor room (default "corridor").
+        #[serde(default = "default_corridor_room")]
+        room: String,
+        /// Seed offset from the experiment seed.
+        #[serde(default)]
+        seed_offset: u64,
+    },
+    /// The world's recorded paths (an EWAP dataset), split into `train` paths to place for
+    /// and the rest held out for validation (thesis 4.4.2: 288 and 72).
+    Recorded {
+        /// Paths to place for; the others are the validation set.
+        train: usize,
+    },
+}
+
+fn default_walk_mps() -> f64 {
+    1.0
+}
+fn default_corridor_room() -> String {
+    "corridor".into()
+}
+fn default_margin_m() -> f64 {
+    0.5
 }
 
 /// The UWB radio system as an experiment writes it (anchors are the world's).
@@ -396,12 +525,15 @@ pub struct LoadedExperiment {
 
 /// Command-line overrides of an experiment (`--seed`, `--runs`). They are kept apart from the
 /// file so shard files can record them and `locus merge` reproduces the same experiment.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Overrides {
     /// Replaces `seed`.
     pub seed: Option<u64>,
     /// Replaces the number of runs (also in `--quick` mode).
     pub runs: Option<usize>,
+    /// Replaces the dataset directory of an `Ewap(...)` world (`--data DIR`).
+    #[serde(default)]
+    pub data: Option<PathBuf>,
 }
 
 /// The RON options every locus file is read with: `Some` may be omitted and newtype variants
@@ -443,6 +575,9 @@ impl LoadedExperiment {
 
     /// Applies command-line overrides.
     pub fn with_overrides(mut self, overrides: Overrides) -> Result<Self, InputError> {
+        if overrides.data.is_some() && !matches!(self.experiment.world, WorldSource::Ewap(_)) {
+            return Err(InputError::field("--data", "this experiment reads no dataset (its world is not `Ewap(...)`)"));
+        }
         if overrides.runs == Some(0) {
             return Err(InputError::field("--runs", "must be at least 1"));
         }
@@ -463,6 +598,9 @@ impl LoadedExperiment {
         }
         if let Some(runs) = self.overrides.runs {
             e.runs = runs;
+        }
+        if let (Some(dir), WorldSource::Ewap(_)) = (&self.overrides.data, &e.world) {
+            e.world = WorldSource::Ewap(dir.to_string_lossy().into_owned());
         }
         e
     }
@@ -628,7 +766,7 @@ impl Experiment {
         if self.runs > MAX_RUNS {
             return Err(InputError::field("runs", format!("must be at most {MAX_RUNS}, got {}", self.runs)));
         }
-        if self.robots.is_empty() {
+        if self.robots.is_empty() && !matches!(self.study, Study::Placement(_)) {
             return Err(InputError::field("robots", "must list at least one robot"));
         }
         for (i, r) in self.robots.iter().enumerate() {
@@ -690,6 +828,7 @@ impl Experiment {
                 }
             }
             Study::Tracking(p) => self.validate_tracking(p)?,
+            Study::Placement(p) => self.validate_placement(p)?,
         }
         if let Some(r) = &self.radio {
             r.validate()?;
@@ -706,6 +845,101 @@ impl Experiment {
         }
         if let Some(d) = self.quick.duration_s {
             positive("quick.duration_s", d)?;
+        }
+        Ok(())
+    }
+
+    fn validate_placement(&self, p: &PlacementParams) -> Result<(), InputError> {
+        positive("study.xi_m", p.xi_m)?;
+        p.body.validate().map_err(|e| InputError::field(format!("study.body.{}", e.field), e.message))?;
+        if !matches!(p.body, Body::FriWalk(_)) {
+            return Err(InputError::field(
+                "study.body",
+                "the placement study models the FriWalk (thesis 4.1.2): use `FriWalk(...)`",
+            ));
+        }
+        p.camera.validate().map_err(|e| InputError::field(format!("study.camera.{}", e.field), e.message))?;
+        if let Some(r) = &p.rgbd {
+            r.validate().map_err(|e| InputError::field(format!("study.rgbd.{}", e.field), e.message))?;
+        }
+        if p.compare_without_rgbd && p.rgbd.is_none() {
+            return Err(InputError::field("study.compare_without_rgbd", "needs an `rgbd` camera to compare against"));
+        }
+        let up_n = locus_robots::metrics::u_p(&p.camera.covariance.matrix());
+        if p.xi_m < up_n {
+            return Err(InputError::field(
+                "study.xi_m",
+                format!(
+                    "must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a landmark fix, got {}",
+                    p.xi_m
+                ),
+            ));
+        }
+        if let Some(s) = p.candidate_spacing_m {
+            positive("study.candidate_spacing_m", s)?;
+            if s < 0.05 {
+                return Err(InputError::field(
+                    "study.candidate_spacing_m",
+                    format!("must be at least 0.05 m, got {s}"),
+                ));
+            }
+        }
+        for (i, z) in p.no_landmark_zones.iter().enumerate() {
+            if z.len() < 3 || z.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(InputError::field(
+                    format!("study.no_landmark_zones[{i}]"),
+                    "must be a polygon of at least 3 finite points",
+                ));
+            }
+        }
+        let check_set = |field: &str, set: &PathSet| -> Result<(), InputError> {
+            let count = match set {
+                PathSet::Planner { count, speed_mps, .. } | PathSet::Corridor { count, speed_mps, .. } => {
+                    positive(&format!("{field}.speed_mps"), *speed_mps)?;
+                    *count
+                }
+                PathSet::SocialForce { count, .. } => *count,
+                PathSet::Recorded { train } => {
+                    if !matches!(self.world, WorldSource::Ewap(_)) {
+                        return Err(InputError::field(field, "Recorded paths need `world: Ewap(\"<dataset dir>\")`"));
+                    }
+                    *train
+                }
+            };
+            if count == 0 {
+                return Err(InputError::field(field, "the path set is empty: count must be at least 1"));
+            }
+            if count > 100_000 {
+                return Err(InputError::field(field, format!("at most 100000 paths, got {count}")));
+            }
+            Ok(())
+        };
+        check_set("study.paths", &p.paths)?;
+        if let Some(v) = &p.validation {
+            check_set("study.validation", v)?;
+        }
+        if p.cover_counters.is_empty() || p.cover_counters.iter().any(|n| *n == 0 || *n > 100) {
+            return Err(InputError::field("study.cover_counters", "must list counters between 1 and 100"));
+        }
+        if let Some(c) = p.detection_confidence
+            && !(c > 0.0 && c < 1.0)
+        {
+            return Err(InputError::field("study.detection_confidence", format!("must be in (0, 1), got {c}")));
+        }
+        positive("study.exact_time_limit_s", p.exact_time_limit_s)?;
+        if p.exact_time_limit_s > 3600.0 {
+            return Err(InputError::field("study.exact_time_limit_s", "must be at most 3600 s"));
+        }
+        for (i, f) in p.random_fractions.iter().enumerate() {
+            if !(*f > 0.0 && *f <= 1.0) {
+                return Err(InputError::field(
+                    format!("study.random_fractions[{i}]"),
+                    format!("must be in (0, 1], got {f}"),
+                ));
+            }
+        }
+        if p.random_repeats == 0 || p.random_repeats > 10_000 {
+            return Err(InputError::field("study.random_repeats", "must be between 1 and 10000"));
         }
         Ok(())
     }

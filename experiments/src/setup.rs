@@ -125,6 +125,7 @@ impl Prepared {
                 control_period_ns: secs_to_ns(&f("control_rate_hz"), 1.0 / r.control_rate_hz)?,
                 noise_entity: None,
                 tag: None,
+                camera: None,
             });
         }
         for (i, a) in robots.iter().enumerate() {

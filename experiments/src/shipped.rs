@@ -9,6 +9,11 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("uwb_warehouse.ron", include_str!("../uwb_warehouse.ron")),
     ("uwb_vs_eigen.ron", include_str!("../uwb_vs_eigen.ron")),
     ("uwb_fleet.ron", include_str!("../uwb_fleet.ron")),
+    ("placement_corridor.ron", include_str!("../placement_corridor.ron")),
+    ("placement_floor.ron", include_str!("../placement_floor.ron")),
+    ("placement_floor_rgbd.ron", include_str!("../placement_floor_rgbd.ron")),
+    ("placement_ewap.ron", include_str!("../placement_ewap.ron")),
+    ("placement_ewap_r8.ron", include_str!("../placement_ewap_r8.ron")),
 ];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).

@@ -167,6 +167,11 @@ impl Sink for TraceSink {
                     v.push(format!("uwb_fused:{ranges}/{asked}@{ts}"));
                 }
             }
+            SimEvent::LandmarkDetected { robot, landmark, .. } => {
+                if let Some(v) = self.pending_events.get_mut(*robot) {
+                    v.push(format!("landmark:{landmark}@{ts}"));
+                }
+            }
             // Single exchanges are summarised by the round's `uwb_fused` entry.
             SimEvent::Ranging { .. } => {}
         }

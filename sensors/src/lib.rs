@@ -6,10 +6,17 @@
 //! the filter can never disagree about what a sensor measures.
 #![warn(missing_docs)]
 
+pub mod camera;
 pub mod model;
+pub mod rgbd;
 pub mod uwb;
 
+pub use camera::{
+    ArucoCamera, CameraMount, CameraParamError, FRIWALK_CAMERA_MOUNT, LandmarkIndex, PoseCovariance, SDA_TOLERANCE_M,
+    Sda,
+};
 pub use model::{MeasurementModel, PoseFix, RangeToPoints};
+pub use rgbd::{RgbdCamera, WallLine, WallLines, wrap_line_angle};
 pub use uwb::{
     DataRate, EnergyModel, Exchange, FrameKind, FrameSlot, Phy, Prf, RangeErrorModel, TwrScheme, UwbParamError,
 };

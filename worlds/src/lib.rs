@@ -4,15 +4,19 @@
 //! - [`WorldMap`] is the RON schema of a map file; [`World`] is a validated map with a parry2d
 //!   BVH answering clearance, free-space, ray-cast, line-of-sight and crossing queries.
 //! - [`World::builtin`] loads the maps shipped in `worlds/maps/` ([`builtin_names`]).
-//! - [`paths`] holds timed paths; [`ewap`] loads the ETH pedestrian dataset into them.
+//! - [`paths`] holds timed paths; [`ewap`] loads the ETH pedestrian dataset into them;
+//!   [`pathgen`] generates synthetic path sets (planner, straight corridor, social force).
+//! - [`candidates`] builds candidate landmark lattices over the free floor.
 //!
 //! Coordinates are metres in the world frame W (x right, y up); points are `[x, y]`.
 #![warn(missing_docs)]
 
+pub mod candidates;
 pub mod error;
 pub mod ewap;
 pub mod geometry;
 pub mod map;
+pub mod pathgen;
 pub mod paths;
 mod polygon;
 pub mod world;

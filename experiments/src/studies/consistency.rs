@@ -218,7 +218,7 @@ impl Study for Consistency {
         }
 
         let plots = self.plots(&times, &series_for_plots, lo, hi)?;
-        Ok(Report { metrics: metrics_json, runs_csv: csv, plots })
+        Ok(Report { metrics: metrics_json, runs_csv: csv, plots, files: Vec::new() })
     }
 }
 

@@ -23,6 +23,9 @@ pub struct Report {
     pub runs_csv: Csv,
     /// Figures: `(file name, SVG text)`, written under `plots/`.
     pub plots: Vec<(String, String)>,
+    /// Other outputs: `(file name, contents)`, written next to `summary.json` (e.g. the
+    /// placement's `landmarks.csv` and LP files).
+    pub files: Vec<(String, Vec<u8>)>,
 }
 
 /// A study.

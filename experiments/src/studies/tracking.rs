@@ -161,6 +161,9 @@ impl Sink for Shifted<'_, '_> {
             SimEvent::RangingDone { robot, requested, asked, ranges, truth, before } => {
                 SimEvent::RangingDone { robot: robot + o, requested, asked, ranges, truth, before }
             }
+            SimEvent::LandmarkDetected { robot, landmark, truth, before } => {
+                SimEvent::LandmarkDetected { robot: robot + o, landmark, truth, before }
+            }
         };
         self.inner.event(t, &e);
     }
@@ -677,7 +680,7 @@ impl Study for Tracking {
             csv.row(&row);
         }
         let plots = self.plots(prepared, &pooled)?;
-        Ok(Report { metrics, runs_csv: csv, plots })
+        Ok(Report { metrics, runs_csv: csv, plots, files: Vec::new() })
     }
 }
 

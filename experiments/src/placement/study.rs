@@ -1,0 +1,728 @@
+//! The `placement` study (thesis chapter 4): candidates, paths, clauses, greedy / LP / exact
+//! placement with bounds, the random baseline, and validation of the chosen deployment by
+//! simulating held-out paths in the engine with the NBE and the EKF.
+//!
+//! The placement itself is deterministic and computed once when the study is built (in every
+//! process alike, so shards agree); the Monte Carlo runs are the validation: run `r` drives
+//! every held-out path with its own noise.
+
+use super::clauses::{PathClauses, Platform, path_clauses};
+use super::cover::{CoverProblem, random_deployment, zeta};
+use crate::error::{Error, InputError, Result};
+use crate::output::{Csv, fmt_f64};
+use crate::plot;
+use crate::schema::{PathSet, PlacementParams};
+use crate::setup::Prepared;
+use crate::studies::{Report, Study};
+use locus_engine::{CameraConfig, RobotConfig, SimConfig, SimEvent, SimTime, Simulation, Sink, Tee};
+use locus_robots::drives::Drive;
+use locus_robots::estimators::EstimatorSpec;
+use locus_robots::kinematics::Body;
+use locus_robots::metrics::u_p;
+use locus_sensors::camera::LandmarkIndex;
+use locus_worlds::candidates;
+use locus_worlds::pathgen::{self, CorridorSpec};
+use locus_worlds::paths::{RecordedPath, train_test_split};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// One placement configuration (with or without the RGB-D camera).
+struct Config {
+    name: &'static str,
+    rgbd: bool,
+    problem: CoverProblem,
+    /// Clause index ranges per path (before the global reduction), for the random baseline.
+    per_path: Vec<Vec<Vec<u32>>>,
+    empty_windows: usize,
+    clauses_generated: usize,
+    solutions: Vec<Solution>,
+    clause_time_s: f64,
+}
+
+struct Solution {
+    n: u32,
+    /// The thesis's greedy (4.3.3) as picked.
+    greedy_raw: usize,
+    /// Greedy followed by dropping landmarks made redundant by later picks (the deployment).
+    greedy: Vec<u32>,
+    m_b: f64,
+    rounded: usize,
+    exact: Option<usize>,
+    greedy_time_s: f64,
+    lp_time_s: f64,
+    exact_time_s: f64,
+    /// zeta(m_i, n) per path with the greedy deployment (missed-detection risk).
+    zeta: Vec<f64>,
+    /// Clauses left after the reduction for this n.
+    clauses: usize,
+    /// The reduced problem as a CPLEX LP file.
+    lp_file: String,
+}
+
+/// The study.
+pub struct Placement {
+    params: PlacementParams,
+    candidates: Vec<[f64; 2]>,
+    paths: Vec<RecordedPath>,
+    validation: Vec<RecordedPath>,
+    configs: Vec<Config>,
+    /// The deployment validated (config index, solution index).
+    chosen: (usize, usize),
+    landmarks: Arc<LandmarkIndex>,
+    path_time_s: f64,
+    cover_n: Option<u32>,
+}
+
+/// The validation of one held-out path with one estimator.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Track {
+    /// Largest u_p along the path, m.
+    pub max_up_m: f64,
+    /// Largest true position error, m.
+    pub max_error_m: f64,
+    /// Position errors (x, y) just before each landmark detection, m.
+    pub before_fix: Vec<[f64; 2]>,
+}
+
+/// One validation run: per held-out path, per estimator (NBE, EKF).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct RunRecord {
+    /// `paths[path][estimator]`.
+    pub paths: Vec<Vec<Track>>,
+}
+
+fn generate_paths(
+    world: &locus_worlds::World,
+    set: &PathSet,
+    seed: u64,
+    dt_s: f64,
+    cap: Option<usize>,
+) -> std::result::Result<Vec<RecordedPath>, String> {
+    let capped = |n: usize| cap.map_or(n, |c| n.min(c));
+    match set {
+        PathSet::Planner { count, speed_mps, seed_offset } => {
+            pathgen::planner_paths(world, capped(*count), seed.wrapping_add(*seed_offset), *speed_mps, dt_s)
+                .map_err(|e| e.to_string())
+        }
+        PathSet::Corridor { count, room, margin_m, speed_mps } => {
+            let c = CorridorSpec::from_room(world, room).map_err(|e| e.to_string())?;
+            pathgen::corridor_straight_paths(
+                c.length_m,
+                c.width_m,
+                c.origin,
+                capped(*count),
+                *margin_m,
+                *speed_mps,
+                dt_s,
+            )
+            .map_err(|e| e.to_string())
+        }
+        PathSet::SocialForce { count, room, seed_offset } => {
+            let c = CorridorSpec::from_room(world, room).map_err(|e| e.to_string())?;
+            pathgen::social_force_paths(world, &c, capped(*count), seed.wrapping_add(*seed_offset), dt_s)
+                .map_err(|e| e.to_string())
+        }
+        PathSet::Recorded { .. } => Err("recorded paths come from the dataset".into()),
+    }
+}
+
+/// Resamples a recorded path at the platform's period (linear interpolation), so clause
+/// generation and the odometry model use the same `t_s`.
+fn resample(path: &RecordedPath, dt_s: f64) -> RecordedPath {
+    let s = &path.samples;
+    if s.len() < 2 {
+        return path.clone();
+    }
+    let (t0, t1) = (s[0].t_s, s[s.len() - 1].t_s);
+    let n = ((t1 - t0) / dt_s).floor() as usize;
+    let mut out = Vec::with_capacity(n + 1);
+    let mut j = 0;
+    for k in 0..=n {
+        let t = t0 + k as f64 * dt_s;
+        while j + 2 < s.len() && s[j + 1].t_s <= t {
+            j += 1;
+        }
+        let (a, b) = (s[j], s[j + 1]);
+        let w = ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0);
+        out.push(locus_worlds::paths::PathSample {
+            t_s: t,
+            x_m: a.x_m + w * (b.x_m - a.x_m),
+            y_m: a.y_m + w * (b.y_m - a.y_m),
+        });
+    }
+    RecordedPath { id: path.id, samples: out }
+}
+
+impl Placement {
+    /// Generates candidates and paths, the clauses, and solves every cover counter.
+    pub fn new(prepared: &Prepared, params: &PlacementParams) -> Result<Self> {
+        let exp = &prepared.experiment;
+        let world = &prepared.world;
+        let Body::FriWalk(fw) = &params.body else {
+            return Err(InputError::field("study.body", "must be a FriWalk").into());
+        };
+        let dt_s = fw.odometry_period_s;
+        let cap = if prepared.quick { exp.quick.paths } else { None };
+        let t0 = Instant::now();
+        let located = |field: &str, m: String| -> Error { prepared.loaded.locate(InputError::field(field, m)).into() };
+        let (paths, mut validation) = match &params.paths {
+            PathSet::Recorded { train } => {
+                let all: Vec<RecordedPath> =
+                    prepared.recorded.iter().filter(|p| p.samples.len() >= 2).map(|p| resample(p, dt_s)).collect();
+                if all.is_empty() {
+                    return Err(located("study.paths", "the dataset has no path with two samples or more".into()));
+                }
+                let train = cap.map_or(*train, |c| (*train).min(c)).min(all.len());
+                let (a, b) = train_test_split(all, train, exp.seed);
+                (a, b)
+            }
+            set => {
+                (generate_paths(world, set, exp.seed, dt_s, cap).map_err(|m| located("study.paths", m))?, Vec::new())
+            }
+        };
+        if let Some(v) = &params.validation {
+            validation = generate_paths(world, v, exp.seed.wrapping_add(1_000_003), dt_s, cap)
+                .map_err(|m| located("study.validation", m))?;
+        }
+        if paths.is_empty() {
+            return Err(located("study.paths", "the path set is empty".into()));
+        }
+        let path_time_s = t0.elapsed().as_secs_f64();
+
+        // Candidate lattice: spaced so that the SDA's inscribed disc always holds one.
+        let (r_in, _) = params.camera.sda.inscribed_circle();
+        let spacing = params.candidate_spacing_m.unwrap_or_else(|| candidates::spacing_for_sda(r_in));
+        let candidates = candidates::lattice(world, spacing, &params.no_landmark_zones, None)
+            .map_err(|e| located("study.candidate_spacing_m", e.to_string()))?;
+        if candidates.is_empty() {
+            return Err(located("study.candidate_spacing_m", "no candidate location lies on the free floor".into()));
+        }
+        if candidates.len() > 2_000_000 {
+            return Err(located(
+                "study.candidate_spacing_m",
+                format!(
+                    "{} candidates: the lattice is too dense for this world; use a larger spacing",
+                    candidates.len()
+                ),
+            ));
+        }
+        let index = LandmarkIndex::new(&candidates, params.camera.sda.r_max_m.max(0.5));
+
+        let mut variants: Vec<(&'static str, bool)> = Vec::new();
+        if params.rgbd.is_some() {
+            variants.push(("rgbd", true));
+            if params.compare_without_rgbd {
+                variants.push(("no_rgbd", false));
+            }
+        } else {
+            variants.push(("camera", false));
+        }
+        let mut configs = Vec::new();
+        for (name, rgbd) in variants {
+            configs.push(Self::place(world, params, &index, &paths, name, rgbd, dt_s, candidates.len())?);
+        }
+        // The NBE of the validation uses pose fixes only, so with both configurations the
+        // deployment made without RGB-D is the one validated (the EKF then also runs without).
+        let ci = configs.iter().position(|c| !c.rgbd).unwrap_or(0);
+        // Missed detections: the smallest n meeting (4.8) on the validated configuration.
+        let cover_n = params.detection_confidence.and_then(|conf| Self::smallest_n(&configs[ci], conf));
+        let chosen_n = cover_n.unwrap_or(params.cover_counters[0]);
+        let sol = configs[ci].solutions.iter().position(|s| s.n == chosen_n).unwrap_or(0);
+        let pts: Vec<[f64; 2]> = configs[ci].solutions[sol].greedy.iter().map(|&i| candidates[i as usize]).collect();
+        let landmarks = Arc::new(LandmarkIndex::new(&pts, params.camera.sda.r_max_m.max(0.5)));
+        Ok(Self {
+            params: params.clone(),
+            candidates,
+            paths,
+            validation,
+            configs,
+            chosen: (ci, sol),
+            landmarks,
+            path_time_s,
+            cover_n,
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn place(
+        world: &locus_worlds::World,
+        params: &PlacementParams,
+        index: &LandmarkIndex,
+        paths: &[RecordedPath],
+        name: &'static str,
+        rgbd: bool,
+        dt_s: f64,
+        n_candidates: usize,
+    ) -> Result<Config> {
+        let t0 = Instant::now();
+        let platform = Platform {
+            body: &params.body,
+            camera: &params.camera,
+            rgbd: if rgbd { params.rgbd.as_ref() } else { None },
+            xi_m: params.xi_m,
+            dt_s,
+        };
+        // Paths are independent: split them over two workers (the study runs before the
+        // Monte Carlo pool starts), results in path order.
+        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8);
+        let chunk = paths.len().div_ceil(threads).max(1);
+        let results: Vec<PathClauses> = std::thread::scope(|s| {
+            let handles: Vec<_> = paths
+                .chunks(chunk)
+                .map(|part| {
+                    let platform = &platform;
+                    s.spawn(move || part.iter().map(|p| path_clauses(world, platform, index, p)).collect::<Vec<_>>())
+                })
+                .collect();
+            handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+        });
+        let empty_windows = results.iter().map(|r| r.empty_windows).sum();
+        let per_path: Vec<Vec<Vec<u32>>> = results.iter().map(|r| r.clauses.clone()).collect();
+        let all: Vec<Vec<u32>> = per_path.iter().flatten().cloned().collect();
+        let clauses_generated = all.len();
+        let clause_time_s = t0.elapsed().as_secs_f64();
+        let unreduced =
+            CoverProblem::new(n_candidates, all).map_err(|e| Error::Run(format!("placement {name}: {e}")))?;
+        let mut problem = unreduced.clone();
+        problem.reduce();
+        let mut solutions = Vec::new();
+        for &n in &params.cover_counters {
+            // A superset of a clause shorter than n is not implied by it: reduce per n.
+            let mut problem = unreduced.clone();
+            problem.reduce_for(n);
+            let t = Instant::now();
+            let raw = problem.greedy(n);
+            // Later picks can make earlier ones redundant (a greedy artefact on the regular
+            // clause structure of corridors): drop those, keeping a cover.
+            let greedy = problem.prune(&raw, n);
+            let greedy_time_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let lp = problem.lp_relaxation(n).map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?;
+            let rounded = problem.round(&lp, n).len();
+            let lp_time_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let exact = problem
+                .exact(n, Duration::from_secs_f64(params.exact_time_limit_s))
+                .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?
+                .map(|s| s.len());
+            let exact_time_s = t.elapsed().as_secs_f64();
+            // Landmarks each path passes (seen at least once) with this deployment.
+            let chosen: std::collections::HashSet<u32> = greedy.iter().copied().collect();
+            let zeta_per_path = results
+                .iter()
+                .map(|r| {
+                    let m = r.seen.iter().filter(|c| chosen.contains(c)).count() as u32;
+                    zeta(m, n, params.camera.miss_probability)
+                })
+                .collect();
+            solutions.push(Solution {
+                n,
+                greedy_raw: raw.len(),
+                greedy,
+                m_b: lp.objective,
+                rounded,
+                exact,
+                greedy_time_s,
+                lp_time_s,
+                exact_time_s,
+                zeta: zeta_per_path,
+                clauses: problem.clauses.len(),
+                lp_file: problem.to_cplex_lp(n),
+            });
+        }
+        Ok(Config { name, rgbd, problem, per_path, empty_windows, clauses_generated, solutions, clause_time_s })
+    }
+
+    /// The smallest listed cover counter whose greedy deployment gives every path
+    /// `1 - zeta(m_i, n) > confidence` (thesis (4.8)).
+    fn smallest_n(config: &Config, confidence: f64) -> Option<u32> {
+        config.solutions.iter().find(|s| s.zeta.iter().all(|z| 1.0 - z > confidence)).map(|s| s.n)
+    }
+
+    /// The share of paths all of whose clauses `chosen` covers (the NBE criterion of the
+    /// placement: u_p <= xi along the path).
+    fn paths_satisfied(config: &Config, chosen: &[u32], n_candidates: usize) -> f64 {
+        let mut mark = vec![false; n_candidates];
+        for &c in chosen {
+            mark[c as usize] = true;
+        }
+        let ok = config.per_path.iter().filter(|cl| cl.iter().all(|c| c.iter().any(|i| mark[*i as usize]))).count();
+        ok as f64 / config.per_path.len().max(1) as f64
+    }
+
+    fn validation_sim(&self, prepared: &Prepared, k: usize, run: usize) -> Result<Option<Simulation>> {
+        let path = &self.validation[k];
+        let poses = pathgen::sample_poses(path);
+        let Some(start) = poses.first().copied() else { return Ok(None) };
+        let Body::FriWalk(fw) = &self.params.body else { return Ok(None) };
+        let drive =
+            Drive::replay_recorded(path).map_err(|e| Error::Run(format!("validation path {}: {e}", path.id)))?;
+        let n = self.params.camera.covariance.matrix();
+        let period_ns = (fw.odometry_period_s * 1e9).round() as u64;
+        let use_rgbd = self.configs[self.chosen.0].rgbd;
+        let robot = RobotConfig {
+            name: format!("path{}", path.id),
+            body: self.params.body.clone(),
+            start,
+            drive,
+            estimators: vec![EstimatorSpec::Nbe, EstimatorSpec::Ekf],
+            initial_covariance: n,
+            odometry_period_ns: period_ns.max(1),
+            control_period_ns: 10_000_000,
+            noise_entity: Some(k as u64),
+            tag: None,
+            camera: Some(CameraConfig {
+                aruco: self.params.camera.clone(),
+                landmarks: self.landmarks.clone(),
+                rgbd: if use_rgbd { self.params.rgbd.clone() } else { None },
+            }),
+        };
+        let duration_ns = ((path.duration_s() + 1.0) * 1e9) as u64;
+        let cfg = SimConfig {
+            seed: prepared.experiment.seed,
+            run: run as u64,
+            log_period_ns: period_ns.max(1_000_000),
+            duration_ns,
+            stop_when_drives_finish: true,
+            ..prepared.sim_config(run, 1)
+        };
+        // A held-out path may start where the FriWalk's disc does not fit (a pedestrian
+        // hugging a wall): it is skipped and counted.
+        match Simulation::new(prepared.world.clone(), vec![robot], cfg) {
+            Ok(sim) => Ok(Some(sim)),
+            Err(locus_engine::EngineError::StartBlocked { .. }) => Ok(None),
+            Err(e) => Err(Error::Run(format!("validation path {}: {e}", path.id))),
+        }
+    }
+}
+
+/// Collects a validation run.
+struct Collector {
+    tracks: Vec<Track>,
+}
+
+impl Sink for Collector {
+    fn sample(&mut self, _t: SimTime, s: &locus_engine::RobotSample<'_>) {
+        for (k, e) in s.estimates.iter().enumerate() {
+            let err = ((e.pose.x_m - s.true_pose.x_m).powi(2) + (e.pose.y_m - s.true_pose.y_m).powi(2)).sqrt();
+            let tr = &mut self.tracks[k];
+            tr.max_up_m = tr.max_up_m.max(u_p(&e.covariance));
+            tr.max_error_m = tr.max_error_m.max(err);
+        }
+    }
+    fn event(&mut self, _t: SimTime, event: &SimEvent) {
+        if let SimEvent::LandmarkDetected { truth, before, .. } = event {
+            for (k, b) in before.iter().enumerate() {
+                self.tracks[k].before_fix.push([b.pose.x_m - truth.x_m, b.pose.y_m - truth.y_m]);
+            }
+        }
+    }
+}
+
+impl Study for Placement {
+    type Run = RunRecord;
+
+    fn run(&self, prepared: &Prepared, run: usize, _threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
+        let mut paths = Vec::with_capacity(self.validation.len());
+        for k in 0..self.validation.len() {
+            let Some(mut sim) = self.validation_sim(prepared, k, run)? else {
+                paths.push(Vec::new());
+                continue;
+            };
+            let mut col = Collector { tracks: vec![Track::default(); 2] };
+            // The recording shows the first held-out path of run 0.
+            if k == 0 {
+                let mut tee = Tee::new(vec![&mut col, extra]);
+                sim.run(run, &mut tee)
+            } else {
+                sim.run(run, &mut col)
+            }
+            .map_err(|e| Error::Run(format!("run {run}, validation path {}: {e}", self.validation[k].id)))?;
+            paths.push(col.tracks);
+        }
+        Ok(RunRecord { paths })
+    }
+
+    fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {
+        let xi = self.params.xi_m;
+        let nc = self.candidates.len();
+        let mut configs_json = Vec::new();
+        for c in &self.configs {
+            let used = c.problem.used_candidates();
+            let sols: Vec<serde_json::Value> = c
+                .solutions
+                .iter()
+                .map(|s| {
+                    json!({
+                        "n": s.n,
+                        "clauses": s.clauses,
+                        "greedy": s.greedy.len(),
+                        "greedy_before_pruning": s.greedy_raw,
+                        "lp_lower_bound_m_b": s.m_b,
+                        "lp_rounding_upper_bound_M_b": s.rounded,
+                        "exact_minimum": s.exact,
+                        "exact_status": if s.exact.is_some() { "optimal" } else { "time limit reached" },
+                        "greedy_between_bounds": (s.greedy.len() as f64) >= s.m_b - 1e-6 && s.greedy.len() <= s.rounded,
+                        "greedy_gap_to_optimum": s.exact.map(|e| s.greedy.len() as i64 - e as i64),
+                        "paths_meeting_xi_by_clauses": Self::paths_satisfied(c, &s.greedy, nc),
+                        "max_zeta": s.zeta.iter().copied().fold(0.0, f64::max),
+                        "greedy_time_s": s.greedy_time_s,
+                        "lp_time_s": s.lp_time_s,
+                        "exact_time_s": s.exact_time_s,
+                    })
+                })
+                .collect();
+            configs_json.push(json!({
+                "name": c.name,
+                "rgbd": c.rgbd,
+                "clauses_generated": c.clauses_generated,
+                "clauses_after_reduction": c.problem.clauses.len(),
+                "windows_without_candidates": c.empty_windows,
+                "candidates_seen": used,
+                "clause_generation_time_s": c.clause_time_s,
+                "cover_counter_meeting_detection_confidence": self.params.detection_confidence.and_then(|conf| Self::smallest_n(c, conf)),
+                "solutions": sols,
+            }));
+        }
+        // Random baseline (thesis Fig. 4.5) on the main configuration.
+        let main = &self.configs[0];
+        let mut rng = ChaCha8Rng::seed_from_u64(prepared.experiment.seed ^ 0x5eed_fa11);
+        let mut random_groups = Vec::new();
+        let mut random_json = Vec::new();
+        for &f in &self.params.random_fractions {
+            let shares: Vec<f64> = (0..self.params.random_repeats)
+                .map(|_| Self::paths_satisfied(main, &random_deployment(nc, f, &mut rng), nc))
+                .collect();
+            let mean = shares.iter().sum::<f64>() / shares.len().max(1) as f64;
+            random_json.push(json!({"fraction": f, "landmarks": (f * nc as f64).round(), "mean_paths_meeting_xi": mean,
+                "min": shares.iter().copied().fold(f64::INFINITY, f64::min), "max": shares.iter().copied().fold(0.0, f64::max)}));
+            random_groups.push((format!("{:.0} %", f * 100.0), shares.iter().map(|s| s * 100.0).collect::<Vec<_>>()));
+        }
+        // Validation.
+        let labels = ["nbe", "ekf"];
+        let mut validation_json = serde_json::Map::new();
+        let mut scatter: Vec<Vec<[f64; 2]>> = vec![Vec::new(); 2];
+        for (k, label) in labels.iter().enumerate() {
+            let (mut up_ok, mut err_ok, mut total) = (0usize, 0usize, 0usize);
+            for run in runs {
+                for tracks in &run.paths {
+                    let Some(t) = tracks.get(k) else { continue };
+                    total += 1;
+                    up_ok += usize::from(t.max_up_m <= xi);
+                    err_ok += usize::from(t.max_error_m <= xi);
+                    scatter[k].extend(&t.before_fix);
+                }
+            }
+            validation_json.insert(
+                (*label).into(),
+                json!({
+                    "path_runs": total,
+                    "share_u_p_within_xi": if total > 0 { json!(up_ok as f64 / total as f64) } else { serde_json::Value::Null },
+                    "share_error_within_xi": if total > 0 { json!(err_ok as f64 / total as f64) } else { serde_json::Value::Null },
+                    "detections": scatter[k].len(),
+                }),
+            );
+        }
+        let skipped = runs.iter().map(|r| r.paths.iter().filter(|t| t.is_empty()).count()).sum::<usize>();
+        let chosen = &self.configs[self.chosen.0].solutions[self.chosen.1];
+        let metrics = json!({
+            "xi_m": xi,
+            "u_p_of_N_m": u_p(&self.params.camera.covariance.matrix()),
+            "candidates": nc,
+            "paths": self.paths.len(),
+            "validation_paths": self.validation.len(),
+            "validation_paths_skipped": skipped,
+            "path_generation_time_s": self.path_time_s,
+            "configs": configs_json,
+            "cover_counter_meeting_detection_confidence": self.cover_n,
+            "deployment": {"config": self.configs[self.chosen.0].name, "n": chosen.n, "landmarks": chosen.greedy.len()},
+            "random_baseline": random_json,
+            "validation": validation_json,
+        });
+
+        let mut csv = Csv::new(&[
+            "run",
+            "nbe_share_u_p_within_xi",
+            "nbe_share_error_within_xi",
+            "ekf_share_u_p_within_xi",
+            "ekf_share_error_within_xi",
+        ]);
+        for (r, run) in runs.iter().enumerate() {
+            let mut row = vec![r.to_string()];
+            for k in 0..2 {
+                let ts: Vec<&Track> = run.paths.iter().filter_map(|t| t.get(k)).collect();
+                let n = ts.len().max(1) as f64;
+                row.push(fmt_f64(ts.iter().filter(|t| t.max_up_m <= xi).count() as f64 / n));
+                row.push(fmt_f64(ts.iter().filter(|t| t.max_error_m <= xi).count() as f64 / n));
+            }
+            csv.row(&row);
+        }
+
+        // Plots.
+        let mut plots = Vec::new();
+        let perr = |name: &str, e: plot::PlotError| Error::Run(format!("plot {name}: {e}"));
+        let outlines = prepared.world.outline_polylines();
+        let shown: Vec<(String, Vec<[f64; 2]>)> = self
+            .paths
+            .iter()
+            .take(200)
+            .map(|p| (String::new(), p.samples.iter().map(|s| s.position()).collect()))
+            .collect();
+        for c in &self.configs {
+            let s = &c.solutions[0];
+            let chosen_pts: Vec<[f64; 2]> = s.greedy.iter().map(|&i| self.candidates[i as usize]).collect();
+            let map = plot::MapPlot {
+                title: format!(
+                    "{}: {} candidates, {} landmarks placed (greedy, n = {}, {})",
+                    prepared.experiment.name,
+                    nc,
+                    s.greedy.len(),
+                    s.n,
+                    c.name
+                ),
+                outlines: outlines.clone(),
+                paths: shown.clone(),
+                point_sets: vec![
+                    ("candidates".into(), self.candidates.clone(), plot::Marker::Cross),
+                    ("landmarks (greedy)".into(), chosen_pts, plot::Marker::FilledCircle),
+                ],
+                ..Default::default()
+            };
+            let name = format!("map_{}.svg", c.name);
+            plots.push((name.clone(), plot::render_map(&map).map_err(|e| perr(&name, e))?));
+        }
+        if self.params.cover_counters.len() > 1 {
+            let series = self
+                .configs
+                .iter()
+                .flat_map(|c| {
+                    let g = c.solutions.iter().map(|s| (s.n as f64, s.greedy.len() as f64)).collect();
+                    let lb = c.solutions.iter().map(|s| (s.n as f64, s.m_b)).collect();
+                    vec![
+                        plot::Series::line(format!("greedy ({})", c.name), g),
+                        plot::Series::line(format!("m_b ({})", c.name), lb),
+                    ]
+                })
+                .collect();
+            let lp = plot::LinePlot {
+                title: format!(
+                    "{}: landmarks against the cover counter n (thesis Table 4.6)",
+                    prepared.experiment.name
+                ),
+                x_label: "cover counter n".into(),
+                y_label: "landmarks".into(),
+                series,
+                ..Default::default()
+            };
+            plots.push((
+                "landmarks_vs_n.svg".into(),
+                plot::render_line(&lp).map_err(|e| perr("landmarks_vs_n.svg", e))?,
+            ));
+        }
+        if !random_groups.is_empty() {
+            let share = 100.0 * main.solutions[0].greedy.len() as f64 / nc as f64;
+            let bp = plot::BoxPlot {
+                title: format!(
+                    "{}: paths meeting xi with random deployments (thesis Fig. 4.5)",
+                    prepared.experiment.name
+                ),
+                x_label: "landmarks placed at random, % of candidates".into(),
+                y_label: "paths meeting xi [%]".into(),
+                groups: random_groups,
+                group_x: Some(self.params.random_fractions.iter().map(|f| f * 100.0).collect()),
+                vline: Some((share, format!("greedy ({share:.1} %): 100 % of paths"))),
+                ..Default::default()
+            };
+            plots.push((
+                "random_vs_greedy.svg".into(),
+                plot::render_box(&bp).map_err(|e| perr("random_vs_greedy.svg", e))?,
+            ));
+        }
+        if scatter.iter().any(|s| s.len() > 2) {
+            let cov = |pts: &[[f64; 2]]| -> [[f64; 2]; 2] {
+                let n = pts.len().max(1) as f64;
+                let (mx, my) = (pts.iter().map(|p| p[0]).sum::<f64>() / n, pts.iter().map(|p| p[1]).sum::<f64>() / n);
+                let (mut a, mut b, mut d) = (0.0, 0.0, 0.0);
+                for p in pts {
+                    a += (p[0] - mx).powi(2);
+                    b += (p[0] - mx) * (p[1] - my);
+                    d += (p[1] - my).powi(2);
+                }
+                [[a / n, b / n], [b / n, d / n]]
+            };
+            let map = plot::MapPlot {
+                title: format!(
+                    "{}: position errors just before each detection (thesis Fig. 4.11)",
+                    prepared.experiment.name
+                ),
+                x_label: "e_x [m]".into(),
+                y_label: "e_y [m]".into(),
+                point_sets: vec![
+                    ("NBE".into(), scatter[0].clone(), plot::Marker::Circle),
+                    ("EKF".into(), scatter[1].clone(), plot::Marker::FilledCircle),
+                ],
+                ellipses: vec![
+                    plot::Ellipse {
+                        center: [0.0, 0.0],
+                        cov_xy: cov(&scatter[0]),
+                        extent: plot::EllipseExtent::Sigma(1.0),
+                        label: "NBE covariance".into(),
+                        style: plot::LineStyle::Dashed,
+                    },
+                    plot::Ellipse {
+                        center: [0.0, 0.0],
+                        cov_xy: cov(&scatter[1]),
+                        extent: plot::EllipseExtent::Sigma(1.0),
+                        label: "EKF covariance".into(),
+                        style: plot::LineStyle::Solid,
+                    },
+                ],
+                circles: vec![([0.0, 0.0], xi, format!("xi = {xi} m"))],
+                ..Default::default()
+            };
+            plots.push((
+                "errors_before_detection.svg".into(),
+                plot::render_map(&map).map_err(|e| perr("errors_before_detection.svg", e))?,
+            ));
+        }
+
+        // Deployment files.
+        let mut files = Vec::new();
+        let mut lcsv = Csv::new(&["config", "n", "index", "x_m", "y_m"]);
+        for c in &self.configs {
+            for s in &c.solutions {
+                for &i in &s.greedy {
+                    let p = self.candidates[i as usize];
+                    lcsv.row(&[c.name.to_string(), s.n.to_string(), i.to_string(), fmt_f64(p[0]), fmt_f64(p[1])]);
+                }
+            }
+        }
+        files.push(("landmarks.csv".to_string(), lcsv.as_str().as_bytes().to_vec()));
+        let overlay = {
+            let mut s = format!(
+                "// Landmarks placed by locus for world '{}' (config {}, n = {}): a RON overlay, one (x, y) per landmark, m.\n(\n    world: \"{}\",\n    landmarks: [\n",
+                prepared.world.name(),
+                self.configs[self.chosen.0].name,
+                chosen.n,
+                prepared.world.name()
+            );
+            for &i in &chosen.greedy {
+                let p = self.candidates[i as usize];
+                s.push_str(&format!("        ({}, {}),\n", fmt_f64(p[0]), fmt_f64(p[1])));
+            }
+            s.push_str("    ],\n)\n");
+            s
+        };
+        files.push(("landmarks.ron".to_string(), overlay.into_bytes()));
+        for c in &self.configs {
+            for s in &c.solutions {
+                files.push((format!("coverage_{}_n{}.lp", c.name, s.n), s.lp_file.clone().into_bytes()));
+            }
+        }
+        Ok(Report { metrics, runs_csv: csv, plots, files })
+    }
+}

@@ -1,0 +1,234 @@
+//! Integration tests of the set-cover placement algorithms (thesis 4.3, 4.6.2): bound relations
+//! against a brute-force minimum, the subset reduction, n-covers, and the CPLEX LP export.
+
+use std::time::Duration;
+
+use locus_experiments::placement::{CoverProblem, LpSolution};
+use proptest::prelude::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The LP optimum is computed in floating point; microlp holds rows to 1e-7 absolute, so
+/// `m_b` may undershoot or overshoot the exact rational optimum by a few 1e-7.
+const LP_TOL: f64 = 1e-6;
+
+/// Minimum n-cover by enumerating subsets in order of size (n_candidates <= 14).
+fn brute_force_minimum(p: &CoverProblem, n: u32) -> usize {
+    let nc = p.n_candidates;
+    let masks: Vec<u32> = p.clauses.iter().map(|c| c.iter().fold(0u32, |m, &x| m | 1 << x)).collect();
+    let needs: Vec<u32> = p.clauses.iter().map(|c| (c.len() as u32).min(n)).collect();
+    (0u32..1 << nc)
+        .filter(|&s| masks.iter().zip(&needs).all(|(&m, &need)| (m & s).count_ones() >= need))
+        .map(|s| s.count_ones() as usize)
+        .min()
+        .unwrap() // choosing every candidate covers every clause fully
+}
+
+fn random_problem(seed: u64, nc: usize, n_clauses: usize, max_len: usize) -> CoverProblem {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let clauses = (0..n_clauses)
+        .map(|_| {
+            let len = rng.random_range(1..=max_len.min(nc));
+            (0..len).map(|_| rng.random_range(0..nc as u32)).collect()
+        })
+        .collect();
+    CoverProblem::new(nc, clauses).unwrap()
+}
+
+/// Harmonic number H(d): greedy set cover is within H(max column size) of the LP optimum
+/// (Lovász 1975, Chvátal 1979).
+fn harmonic(d: usize) -> f64 {
+    (1..=d).map(|k| 1.0 / k as f64).sum()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    #[test]
+    fn bounds_bracket_the_exact_minimum(seed in any::<u64>(), nc in 2usize..=12, n_clauses in 1usize..=14, n in 1u32..=3) {
+        let p = random_problem(seed, nc, n_clauses, 6);
+        let lp = p.lp_relaxation(n).unwrap();
+        let exact = p.exact(n, Duration::from_secs(30)).unwrap().expect("a 12-variable MILP is proven in far under 30 s");
+        let greedy = p.greedy(n);
+        let rounded = p.round(&lp, n);
+        let brute = brute_force_minimum(&p, n);
+        prop_assert_eq!(exact.len(), brute);
+        for chosen in [&exact, &greedy, &rounded] {
+            prop_assert_eq!(p.uncovered(chosen, n), 0);
+        }
+        prop_assert!(lp.objective <= brute as f64 + LP_TOL, "m_b {} > exact {}", lp.objective, brute);
+        prop_assert!(brute <= greedy.len());
+        prop_assert!(brute <= rounded.len());
+        let pruned = p.prune(&rounded, n);
+        prop_assert_eq!(p.uncovered(&pruned, n), 0);
+        prop_assert!(brute <= pruned.len() && pruned.len() <= rounded.len());
+        // Each clause needs need <= len, so sum a_i over the clause is feasible with a_i in [0, 1].
+        prop_assert!(lp.values.iter().all(|&a| (-LP_TOL..=1.0 + LP_TOL).contains(&a)));
+        if n == 1 {
+            let mut degree = vec![0usize; nc];
+            for &c in p.clauses.iter().flatten() {
+                degree[c as usize] += 1;
+            }
+            let d = degree.into_iter().max().unwrap_or(0);
+            prop_assert!(greedy.len() as f64 <= harmonic(d) * lp.objective + LP_TOL);
+        }
+    }
+
+    #[test]
+    fn reduce_for_preserves_the_feasible_set(seed in any::<u64>(), nc in 2usize..=10, n_clauses in 1usize..=30, n in 1u32..=3) {
+        let p = random_problem(seed, nc, n_clauses, 7);
+        let mut r = p.clone();
+        let removed = r.reduce_for(n);
+        prop_assert_eq!(removed + r.clauses.len(), p.clauses.len());
+        // Every subset of candidates is feasible for the reduced problem iff for the original.
+        for s in 0u32..1 << nc {
+            let chosen: Vec<u32> = (0..nc as u32).filter(|&c| s >> c & 1 == 1).collect();
+            prop_assert_eq!(p.uncovered(&chosen, n) == 0, r.uncovered(&chosen, n) == 0, "set {:?}", chosen);
+        }
+        if n == 1 {
+            // After the thesis reduction no clause contains another.
+            for (i, a) in r.clauses.iter().enumerate() {
+                for (j, b) in r.clauses.iter().enumerate() {
+                    prop_assert!(i == j || !a.iter().all(|x| b.binary_search(x).is_ok()), "{:?} in {:?}", a, b);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn greedy_and_round_are_n_covers_on_larger_instances(seed in any::<u64>(), n in 1u32..=6) {
+        let p = random_problem(seed, 300, 400, 40);
+        let g = p.greedy(n);
+        prop_assert_eq!(p.uncovered(&g, n), 0);
+        let mut unique = g.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        prop_assert_eq!(unique.len(), g.len(), "greedy picks a candidate once");
+        // Every clause covered min(n, len) times, counted directly.
+        for clause in &p.clauses {
+            let hits = clause.iter().filter(|c| g.contains(c)).count();
+            prop_assert!(hits >= clause.len().min(n as usize));
+        }
+        let lp = p.lp_relaxation(n).unwrap();
+        prop_assert!(lp.objective <= g.len() as f64 + LP_TOL);
+        prop_assert_eq!(p.uncovered(&p.round(&lp, n), n), 0);
+    }
+}
+
+/// What a minimal CPLEX LP reader recovers from the export.
+struct ParsedLp {
+    objective_vars: Vec<String>,
+    constraints: Vec<(String, Vec<String>, u32)>,
+    bounded: Vec<String>,
+    binaries: Vec<String>,
+}
+
+/// Reads the subset of the CPLEX LP format that `to_cplex_lp` writes: sections by keyword
+/// lines, statements continued on lines that start with a space, `\` comments.
+fn parse_cplex_lp(text: &str) -> ParsedLp {
+    #[derive(PartialEq, Clone, Copy)]
+    enum Section {
+        None,
+        Objective,
+        Constraints,
+        Bounds,
+        Binaries,
+        End,
+    }
+    let mut section = Section::None;
+    let mut statements: Vec<(Section, String)> = Vec::new();
+    for line in text.lines() {
+        assert!(line.len() < 255, "line of {} chars", line.len());
+        if line.starts_with('\\') {
+            continue;
+        }
+        let keyword = match line.trim() {
+            "Minimize" => Some(Section::Objective),
+            "Subject To" => Some(Section::Constraints),
+            "Bounds" => Some(Section::Bounds),
+            "Binaries" => Some(Section::Binaries),
+            "End" => Some(Section::End),
+            _ => None,
+        };
+        if let Some(s) = keyword {
+            section = s;
+            continue;
+        }
+        assert!(section != Section::None && section != Section::End, "text outside a section: {line}");
+        // A new statement starts with a label (`name:`) or, in Bounds, with a number.
+        let starts_new = match section {
+            Section::Bounds => true,
+            Section::Binaries => statements.last().is_none_or(|(s, _)| *s != Section::Binaries),
+            _ => line.split_whitespace().next().is_some_and(|t| t.ends_with(':')),
+        };
+        if starts_new {
+            statements.push((section, line.trim().to_string()));
+        } else {
+            let last = statements.last_mut().expect("continuation after a statement");
+            last.1.push(' ');
+            last.1.push_str(line.trim());
+        }
+    }
+    assert!(section == Section::End, "missing End");
+    let vars_of =
+        |expr: &str| -> Vec<String> { expr.split_whitespace().filter(|t| *t != "+").map(str::to_string).collect() };
+    let mut parsed = ParsedLp { objective_vars: vec![], constraints: vec![], bounded: vec![], binaries: vec![] };
+    for (s, text) in statements {
+        match s {
+            Section::Objective => {
+                let (_, expr) = text.split_once(':').unwrap();
+                parsed.objective_vars = vars_of(expr);
+            }
+            Section::Constraints => {
+                let (name, rest) = text.split_once(':').unwrap();
+                let (lhs, rhs) = rest.split_once(">=").unwrap();
+                parsed.constraints.push((name.trim().to_string(), vars_of(lhs), rhs.trim().parse().unwrap()));
+            }
+            Section::Bounds => {
+                let t: Vec<&str> = text.split_whitespace().collect();
+                assert_eq!((t.len(), t[0], t[1], t[3], t[4]), (5, "0", "<=", "<=", "1"), "{text}");
+                parsed.bounded.push(t[2].to_string());
+            }
+            Section::Binaries => parsed.binaries = vars_of(&text),
+            Section::None | Section::End => unreachable!(),
+        }
+    }
+    parsed
+}
+
+#[test]
+fn cplex_lp_round_trips_through_a_simple_reader() {
+    let p = random_problem(11, 400, 120, 140);
+    let n = 3;
+    let parsed = parse_cplex_lp(&p.to_cplex_lp(n));
+    let all: Vec<String> = (0..400).map(|c| format!("l{c}")).collect();
+    assert_eq!(parsed.objective_vars, all);
+    assert_eq!(parsed.bounded, all);
+    assert_eq!(parsed.binaries, all);
+    assert_eq!(parsed.constraints.len(), p.clauses.len());
+    for (k, ((name, vars, rhs), clause)) in parsed.constraints.iter().zip(&p.clauses).enumerate() {
+        assert_eq!(name, &format!("c{k}"));
+        let expected: Vec<String> = clause.iter().map(|c| format!("l{c}")).collect();
+        assert_eq!(vars, &expected);
+        assert_eq!(*rhs as usize, clause.len().min(n as usize));
+    }
+}
+
+#[test]
+fn exact_reports_none_when_the_limit_is_hit() {
+    // 200 candidates, 600 random clauses: far from provable before a zero time budget ends.
+    let p = random_problem(5, 200, 600, 12);
+    assert_eq!(p.exact(1, Duration::ZERO).unwrap(), None);
+}
+
+#[test]
+fn exact_proves_medium_instances_and_beats_or_ties_greedy() {
+    let p = random_problem(3, 40, 80, 6);
+    let exact = p.exact(2, Duration::from_secs(60)).unwrap().expect("40 binaries prove quickly");
+    let lp: LpSolution = p.lp_relaxation(2).unwrap();
+    assert_eq!(p.uncovered(&exact, 2), 0);
+    assert!(lp.objective <= exact.len() as f64 + LP_TOL);
+    assert!(exact.len() <= p.greedy(2).len());
+    // An integral optimum is at least the LP bound rounded up.
+    assert!(exact.len() as f64 >= (lp.objective - LP_TOL).ceil());
+}

@@ -1,0 +1,220 @@
+//! End-to-end tests of the landmark placement study (thesis chapter 4) through the `locus`
+//! binary: bad camera, target and path input is rejected with a located message, and the
+//! shipped experiments show the thesis's results (each assertion states its tolerance).
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn locus(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_locus"))
+        .current_dir(ROOT)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run locus")
+}
+
+fn run_ok(experiment: &str, out: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["run", experiment, "--out", out.to_str().expect("utf-8 path")];
+    args.extend_from_slice(extra);
+    let o = locus(&args);
+    assert!(o.status.success(), "locus {args:?} failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary is JSON")
+}
+
+fn f(v: &Value, path: &[&str]) -> f64 {
+    let mut cur = v;
+    for p in path {
+        cur = &cur[*p];
+    }
+    cur.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {cur}"))
+}
+
+/// The solutions of configuration `name` (`camera`, `rgbd`, `no_rgbd`).
+fn solutions<'a>(sm: &'a Value, name: &str) -> &'a Vec<Value> {
+    sm["metrics"]["configs"]
+        .as_array()
+        .expect("configs")
+        .iter()
+        .find(|c| c["name"] == name)
+        .unwrap_or_else(|| panic!("no config {name}"))["solutions"]
+        .as_array()
+        .expect("solutions")
+}
+
+fn variant_of(base: &str, from: &str, to: &str) -> (tempfile::TempDir, String) {
+    let src = std::fs::read_to_string(Path::new(ROOT).join(base)).expect("read experiment");
+    assert!(src.contains(from), "{base} must contain {from:?}");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("bad.ron");
+    std::fs::write(&path, src.replacen(from, to, 1)).expect("write fixture");
+    (dir, path.to_string_lossy().into_owned())
+}
+
+/// `run` exits 2 with every `expect` on stderr and writes nothing.
+fn assert_rejected(args: &[&str], expect: &[&str]) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("out");
+    let mut all = args.to_vec();
+    all.extend(["--quick", "--out", out.to_str().expect("utf-8")]);
+    let o = locus(&all);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "locus {all:?}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    for e in expect {
+        assert!(stderr.contains(e), "locus {all:?}: stderr should contain {e:?}:\n{stderr}");
+    }
+    assert!(!out.exists(), "a rejected run wrote {out:?}");
+}
+
+const CORRIDOR: &str = "experiments/placement_corridor.ron";
+const SDA: &str = "sda: (r_min_m: 0.8, r_max_m: 2.5, aperture_rad: 1.0471975511965976),\n            miss";
+
+#[test]
+fn an_sda_with_r_not_below_r_max_is_rejected() {
+    let (_d, f) = variant_of(
+        CORRIDOR,
+        SDA,
+        "sda: (r_min_m: 2.5, r_max_m: 2.5, aperture_rad: 1.0471975511965976),\n            miss",
+    );
+    assert_rejected(&["run", &f], &["bad.ron:", "study.camera.sda.r_min_m", "must be < r_max_m"]);
+}
+
+#[test]
+fn an_aperture_outside_zero_pi_is_rejected() {
+    let (_d, f) = variant_of(CORRIDOR, SDA, "sda: (r_min_m: 0.8, r_max_m: 2.5, aperture_rad: 3.5),\n            miss");
+    assert_rejected(&["run", &f], &["study.camera.sda.aperture_rad"]);
+}
+
+#[test]
+fn a_target_below_the_fix_uncertainty_is_rejected() {
+    let (_d, f) = variant_of(CORRIDOR, "xi_m: 0.8,", "xi_m: 0.05,");
+    assert_rejected(&["run", &f], &["study.xi_m", "u_p(N)"]);
+}
+
+#[test]
+fn an_empty_path_set_is_rejected() {
+    let (_d, f) = variant_of(CORRIDOR, "paths: Corridor(count: 100),", "paths: Corridor(count: 0),");
+    assert_rejected(&["run", &f], &["study.paths", "empty"]);
+}
+
+#[test]
+fn a_missing_dataset_directory_is_rejected() {
+    assert_rejected(
+        &["run", "experiments/placement_ewap.ron", "--data", "/nonexistent/seq_eth"],
+        &["/nonexistent/seq_eth", "README"],
+    );
+    // --data on an experiment without a dataset is a mistake too.
+    assert_rejected(&["run", CORRIDOR, "--data", "/tmp"], &["--data"]);
+}
+
+#[test]
+fn a_malformed_dataset_names_the_line() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    std::fs::write(dir.path().join("obsmat.txt"), "1 1 0.0 0.0 0.0 0.0 0.0 0.0\n2 1 zero 0 0 0 0 0\n").expect("write");
+    std::fs::write(dir.path().join("map.xml"), "<Map></Map>\n").expect("write");
+    let d = dir.path().to_str().expect("utf-8");
+    assert_rejected(&["run", "experiments/placement_ewap.ron", "--data", d], &["obsmat.txt:2:", "pos_x"]);
+}
+
+/// The shipped EWAP dataset, when this checkout sits next to `shared/` (as in CI).
+fn ewap_dir() -> Option<PathBuf> {
+    let d = Path::new(ROOT).join("../shared/datasets/ewap/seq_eth");
+    d.join("obsmat.txt").exists().then_some(d)
+}
+
+/// Thesis Table 4.6: the RGB-D camera reduces the landmarks for every cover counter; greedy
+/// never beats the exact minimum, which never beats the LP bound; and the held-out paths keep
+/// u_p under xi with the deployment chosen by (4.8).
+#[test]
+fn corridor_rgbd_reduces_the_landmarks_for_every_n() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok(CORRIDOR, tmp.path(), &[]);
+    let (with, without) = (solutions(&sm, "rgbd"), solutions(&sm, "no_rgbd"));
+    assert_eq!(with.len(), 7);
+    for (a, b) in with.iter().zip(without) {
+        assert!(f(a, &["greedy"]) < f(b, &["greedy"]), "n {}: RGB-D {} vs {}", a["n"], a["greedy"], b["greedy"]);
+        for s in [a, b] {
+            let exact = f(s, &["exact_minimum"]);
+            assert!(f(s, &["lp_lower_bound_m_b"]) <= exact + 1e-6 && exact <= f(s, &["greedy"]), "{s}");
+        }
+    }
+    // Counts grow with n (Table 4.6's rows).
+    assert!(without.windows(2).all(|w| f(&w[0], &["greedy"]) < f(&w[1], &["greedy"])));
+    assert!(sm["metrics"]["cover_counter_meeting_detection_confidence"].as_u64().is_some());
+    // 20 held-out paths x 10 runs: the NBE's own u_p stays under xi on at least 95 % (the
+    // deployment is chosen so that each path misses n landmarks in a row with < 5 %).
+    assert!(
+        f(&sm, &["metrics", "validation", "nbe", "share_u_p_within_xi"]) >= 0.95,
+        "{}",
+        sm["metrics"]["validation"]
+    );
+    // Outputs a user needs: the deployment and the LP file.
+    for file in
+        ["landmarks.csv", "landmarks.ron", "coverage_no_rgbd_n1.lp", "plots/map_rgbd.svg", "plots/landmarks_vs_n.svg"]
+    {
+        assert!(tmp.path().join(file).is_file(), "{file}");
+    }
+    let lp = std::fs::read_to_string(tmp.path().join("coverage_no_rgbd_n1.lp")).expect("lp");
+    assert!(lp.starts_with("\\") || lp.contains("Minimize"), "CPLEX LP: {}", &lp[..lp.len().min(200)]);
+}
+
+/// Thesis 4.4.1 / Fig. 4.5: on 800 planner paths greedy lies between m_b and M_b and at or
+/// above the exact minimum; random deployments of more landmarks than greedy's meet xi on
+/// far fewer paths; and 200 held-out paths mostly keep u_p under xi (thesis: at most 6 % fail).
+#[test]
+fn floor_greedy_between_bounds_and_better_than_random() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/placement_floor.ron", tmp.path(), &[]);
+    let s = &solutions(&sm, "camera")[0];
+    let (g, lo, hi) = (f(s, &["greedy"]), f(s, &["lp_lower_bound_m_b"]), f(s, &["lp_rounding_upper_bound_M_b"]));
+    assert!(lo <= g && g <= hi, "m_b {lo} <= greedy {g} <= M_b {hi}");
+    if let Some(e) = s["exact_minimum"].as_f64() {
+        assert!(lo <= e + 1e-6 && e <= g, "exact {e}");
+    }
+    assert_eq!(f(s, &["paths_meeting_xi_by_clauses"]), 1.0);
+    let nc = f(&sm, &["metrics", "candidates"]);
+    for r in sm["metrics"]["random_baseline"].as_array().expect("random") {
+        // Whenever random places at least as many landmarks as greedy but fewer than 50 %
+        // of the candidates, its mean share of paths meeting xi is far below greedy's 100 %.
+        if f(r, &["landmarks"]) >= g && f(r, &["fraction"]) < 0.5 {
+            assert!(f(r, &["mean_paths_meeting_xi"]) < 0.8, "{r}");
+        }
+    }
+    assert!(nc > g);
+    assert!(f(&sm, &["metrics", "validation", "nbe", "share_u_p_within_xi"]) >= 0.9, "{}", sm["metrics"]["validation"]);
+    assert!(tmp.path().join("plots/random_vs_greedy.svg").is_file());
+}
+
+/// Thesis 4.4.2: on the EWAP ETH paths the held-out 72 meet xi (thesis 98.5 % with R = 4 m,
+/// 100 % with R = 8 m); with R = 8 m fewer landmarks are needed. Runs only where the dataset
+/// is (CI has it at ../shared).
+#[test]
+fn ewap_held_out_paths_meet_xi() {
+    let Some(dir) = ewap_dir() else {
+        eprintln!("skipped: no EWAP dataset at ../shared/datasets/ewap/seq_eth");
+        return;
+    };
+    let d = dir.to_str().expect("utf-8");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let r4 = run_ok("experiments/placement_ewap.ron", &tmp.path().join("r4"), &["--data", d]);
+    let r8 = run_ok("experiments/placement_ewap_r8.ron", &tmp.path().join("r8"), &["--data", d]);
+    assert_eq!(f(&r4, &["metrics", "paths"]), 288.0);
+    assert_eq!(f(&r4, &["metrics", "validation_paths"]), 72.0);
+    for sm in [&r4, &r8] {
+        // 72 paths x 5 runs; 0.95 leaves room for a few paths the replayed walker drifts on.
+        assert!(
+            f(sm, &["metrics", "validation", "nbe", "share_u_p_within_xi"]) >= 0.95,
+            "{}",
+            sm["metrics"]["validation"]
+        );
+        let s = &solutions(sm, "camera")[0];
+        assert!(f(s, &["lp_lower_bound_m_b"]) <= f(s, &["greedy"]));
+    }
+    assert!(f(&solutions(&r8, "camera")[0], &["greedy"]) <= f(&solutions(&r4, "camera")[0], &["greedy"]));
+    assert!(f(&r8, &["metrics", "candidates"]) < f(&r4, &["metrics", "candidates"]));
+}
