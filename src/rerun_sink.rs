@@ -119,6 +119,19 @@ const LINK_RADIUS_M: f32 = 0.01;
 const WALL_COLOR: [u8; 4] = [200, 200, 200, 255];
 const BOUNDS_COLOR: [u8; 4] = [110, 110, 110, 255];
 const ANCHOR_COLOR: [u8; 4] = [255, 200, 0, 255];
+/// Radius of overlay points (placement candidates and landmarks), m.
+const OVERLAY_RADIUS_M: f32 = 0.06;
+/// Radius of overlay polylines (placement paths), m.
+const OVERLAY_PATH_RADIUS_M: f32 = 0.01;
+
+/// A stable colour per overlay layer (landmarks stand out; candidates and paths are muted).
+fn overlay_color(layer: &str) -> [u8; 4] {
+    match layer {
+        "landmarks" => [40, 210, 80, 255],
+        "candidates" => [120, 140, 170, 255],
+        _ => [150, 150, 210, 160],
+    }
+}
 const CONTACT_COLOR: [u8; 4] = [230, 40, 40, 255];
 const FINISHED_COLOR: [u8; 4] = [60, 200, 90, 255];
 const REQUEST_COLOR: [u8; 4] = [0, 170, 255, 255];
@@ -572,6 +585,36 @@ impl Drop for RerunSink {
 impl Sink for RerunSink {
     fn wants_planned_paths(&self) -> bool {
         true
+    }
+
+    fn overlay(&mut self, run: usize, layer: &str, points: &[[f64; 2]], paths: &[Vec<[f64; 2]>]) {
+        if run != 0 {
+            return;
+        }
+        let Some(rec) = &self.rec else { return };
+        let err = |e: rerun::RecordingStreamError| e.to_string();
+        let path = format!("world/overlays/{layer}");
+        let result = (|| -> Result<(), String> {
+            if !points.is_empty() {
+                let pts = points.iter().filter(|p| p.iter().all(|v| v.is_finite())).map(|p| to_f32(*p));
+                rec.log_static(
+                    path.clone(),
+                    &Points2D::new(pts).with_radii([OVERLAY_RADIUS_M]).with_colors([overlay_color(layer)]),
+                )
+                .map_err(err)?;
+            }
+            if !paths.is_empty() {
+                let strips: Vec<Vec<[f32; 2]>> =
+                    paths.iter().filter(|p| p.len() >= 2).map(|p| p.iter().map(|q| to_f32(*q)).collect()).collect();
+                rec.log_static(
+                    format!("{path}/paths"),
+                    &LineStrips2D::new(strips).with_radii([OVERLAY_PATH_RADIUS_M]).with_colors([overlay_color(layer)]),
+                )
+                .map_err(err)?;
+            }
+            Ok(())
+        })();
+        note(&mut self.first_error, result);
     }
 
     fn begin_run(&mut self, run: usize, world: &World, robots: &[RobotInfo]) {

@@ -130,6 +130,9 @@ pub trait Sink {
     fn event(&mut self, _t: SimTime, _event: &SimEvent) {}
     /// Called once after the last event of a run.
     fn end_run(&mut self, _run: usize, _t: SimTime) {}
+    /// Static study geometry to show with run `run` (e.g. a placement's candidates, chosen
+    /// landmarks and paths): points and polylines of one named layer, world frame, metres.
+    fn overlay(&mut self, _run: usize, _layer: &str, _points: &[[f64; 2]], _paths: &[Vec<[f64; 2]>]) {}
 }
 
 /// A sink that ignores everything.
@@ -172,6 +175,11 @@ impl Sink for Tee<'_> {
     fn end_run(&mut self, run: usize, t: SimTime) {
         for s in &mut self.sinks {
             s.end_run(run, t);
+        }
+    }
+    fn overlay(&mut self, run: usize, layer: &str, points: &[[f64; 2]], paths: &[Vec<[f64; 2]>]) {
+        for s in &mut self.sinks {
+            s.overlay(run, layer, points, paths);
         }
     }
 }

@@ -10,16 +10,19 @@
 //!   unicycle), the Jacobian of a step is the shear `S(d) = I + [-d_y, d_x, 0]^T e_3^T` of the
 //!   step's displacement `d`, and shears compose additively, so
 //!   `P(s -> k) = S(p_k - p_s) N S^T + sum_j S(p_k - p_{j+1}) Q_j S^T`, whose position block is
-//!   a quadratic form in `p_k` with coefficients that are prefix sums over `j`. A start then
+//!   a quadratic form in `p_k` with coefficients that are prefix sums over `j` (the shears
+//!   use the path's own displacements: the linearisation of (4.4) about the path, equal to
+//!   the model's Jacobians wherever the path is one the body can drive). A start then
 //!   costs one scan over `k` of a few dozen flops per step instead of a 3x3 propagation,
 //!   which is what brings the thesis's 15 Matlab minutes down to seconds.
 //! - **EKF with RGB-D walls** (thesis 4.6.1): the same growth, with a covariance update at
 //!   every step whose camera sees wall faces; sequential per start.
 //!
-//! The scan for the first violation steps `k` by [`SCAN_STRIDE`] samples and then refines:
-//! exact unless `u_p` rises above `xi` and falls back within fewer samples than the stride
-//! (dead-reckoning growth is monotone except for tiny geometric wobbles; with the FriWalk's
-//! 0.2 s period the stride is 1 and the scan is exact).
+//! The scan for the first violation steps `k` by a stride of [`SCAN_STRIDE_S`] worth of
+//! samples and then refines: exact unless `u_p` rises above `xi` and falls back within less
+//! than the stride (dead-reckoning growth is monotone up to tiny geometric wobbles; a test
+//! checks that stride 1 and the default give the same clauses; with the FriWalk's 0.2 s
+//! period the stride is 1 sample and the scan is exact by construction).
 
 use locus_robots::kinematics::Body;
 use locus_robots::metrics::u_p;
@@ -31,8 +34,9 @@ use locus_worlds::paths::RecordedPath;
 use locus_worlds::{Pose, World};
 use nalgebra::{DMatrix, Matrix2, Matrix3, Vector2};
 
-/// Samples skipped per step of the violation scan when samples are denser than 20 Hz.
-pub const SCAN_STRIDE: usize = 4;
+/// Time covered by one step of the violation scan, s (16 samples at the 100 Hz of thesis
+/// Table 4.2, 1 sample at the FriWalk's 5 Hz).
+pub const SCAN_STRIDE_S: f64 = 0.16;
 
 /// What clause generation produced for one path.
 #[derive(Clone, Debug, Default)]
@@ -137,6 +141,18 @@ fn up_xy(m: &Matrix2<f64>) -> f64 {
 
 /// The clauses of one path.
 pub fn path_clauses(world: &World, platform: &Platform<'_>, index: &LandmarkIndex, path: &RecordedPath) -> PathClauses {
+    let stride = ((SCAN_STRIDE_S / platform.dt_s).floor() as usize).max(1);
+    path_clauses_with_stride(world, platform, index, path, stride)
+}
+
+/// [`path_clauses`] with an explicit scan stride in samples.
+fn path_clauses_with_stride(
+    world: &World,
+    platform: &Platform<'_>,
+    index: &LandmarkIndex,
+    path: &RecordedPath,
+    stride: usize,
+) -> PathClauses {
     let poses = sample_poses(path);
     let n_samples = poses.len();
     let mut out = PathClauses::default();
@@ -162,7 +178,6 @@ pub fn path_clauses(world: &World, platform: &Platform<'_>, index: &LandmarkInde
         (0..n_samples - 1).map(|j| platform.body.linearize(&poses[j], &inputs[j])).collect();
     let n = platform.camera.covariance.matrix();
     let xi = platform.xi_m;
-    let stride = if platform.dt_s < 0.05 { SCAN_STRIDE } else { 1 };
 
     // The first k > s with u_p(P(s -> k)) > xi, if any.
     let violation: Box<dyn Fn(usize) -> Option<usize>> = match platform.rgbd {
@@ -301,13 +316,19 @@ mod tests {
     #[test]
     fn prefix_sums_match_sequential_propagation() {
         let body = Body::FriWalk(FriWalk { sigma_v2_m2ps2: 0.09, sigma_omega2_rad2ps2: 0.64, ..FriWalk::default() });
-        // A curving path.
-        let poses: Vec<Pose> = (0..60)
-            .map(|k| {
-                let t = k as f64 * 0.1;
-                Pose::new(3.0 * t.sin(), 2.0 * (1.0 - t.cos()), t * 0.7)
-            })
-            .collect();
+        // A curving path the body can follow exactly (the prefix form linearises about the
+        // path's own displacements, the sequential one about the model's; they coincide on
+        // such a path and differ by the path's lateral slip otherwise).
+        let mut poses = vec![Pose::new(1.0, -2.0, 0.3)];
+        for k in 0..59 {
+            let u = locus_robots::kinematics::OdometryInput::Velocity {
+                v_mps: 1.0 + 0.3 * (k as f64 * 0.2).sin(),
+                omega_radps: 0.8 * (k as f64 * 0.1).cos(),
+                dt_s: 0.1,
+            };
+            let next = body.propagate(poses.last().expect("non-empty"), &u);
+            poses.push(next);
+        }
         let lin: Vec<(Matrix3<f64>, Matrix3<f64>)> = (0..poses.len() - 1)
             .map(|j| {
                 let u = body.true_input(&poses[j], &poses[j + 1], 0.1);
@@ -327,6 +348,38 @@ mod tests {
                 assert!((fast - slow).norm() <= 1e-9 * slow.norm().max(1e-12), "s {s} k {k}: {fast} vs {slow}");
             }
         }
+    }
+
+    /// The strided scan finds the same clauses as the exhaustive one on paths sampled at
+    /// 100 Hz with the fast-growing noise of thesis Table 4.2 (the case the stride serves).
+    #[test]
+    fn strided_scan_gives_the_same_clauses() {
+        let world = World::builtin("floor").expect("floor");
+        let body = Body::FriWalk(FriWalk {
+            sigma_v2_m2ps2: 0.09,
+            sigma_omega2_rad2ps2: 0.64,
+            sigma_v_omega: 0.0,
+            odometry_period_s: 0.01,
+            ..FriWalk::default()
+        });
+        let camera = ArucoCamera::table_4_2();
+        let platform = Platform { body: &body, camera: &camera, rgbd: None, xi_m: 0.8, dt_s: 0.01 };
+        let (r_in, _) = camera.sda.inscribed_circle();
+        let cands =
+            locus_worlds::candidates::lattice(&world, locus_worlds::candidates::spacing_for_sda(r_in), &[], None)
+                .expect("lattice");
+        let index = LandmarkIndex::new(&cands, 4.0);
+        let paths = locus_worlds::pathgen::planner_paths(&world, 6, 3, 1.0, 0.01).expect("paths");
+        let stride = ((SCAN_STRIDE_S / 0.01).floor() as usize).max(1);
+        assert!(stride > 1);
+        let mut total = 0;
+        for p in &paths {
+            let fast = path_clauses_with_stride(&world, &platform, &index, p, stride);
+            let slow = path_clauses_with_stride(&world, &platform, &index, p, 1);
+            assert_eq!(fast.clauses, slow.clauses, "path {}", p.id);
+            total += slow.clauses.len();
+        }
+        assert!(total > 10, "the paths must produce clauses to compare ({total})");
     }
 
     #[test]

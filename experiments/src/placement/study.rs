@@ -427,6 +427,13 @@ impl Study for Placement {
     type Run = RunRecord;
 
     fn run(&self, prepared: &Prepared, run: usize, _threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
+        // What the recording shows besides the simulated walk: the candidates, the
+        // deployment and (a sample of) the paths it was placed for.
+        let shown: Vec<Vec<[f64; 2]>> =
+            self.paths.iter().take(200).map(|p| p.samples.iter().map(|s| s.position()).collect()).collect();
+        extra.overlay(run, "candidates", &self.candidates, &[]);
+        extra.overlay(run, "landmarks", self.landmarks.points(), &[]);
+        extra.overlay(run, "placement_paths", &[], &shown);
         let mut paths = Vec::with_capacity(self.validation.len());
         for k in 0..self.validation.len() {
             let Some(mut sim) = self.validation_sim(prepared, k, run)? else {

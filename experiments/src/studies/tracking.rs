@@ -143,6 +143,9 @@ struct Shifted<'a, 's> {
 }
 
 impl Sink for Shifted<'_, '_> {
+    fn overlay(&mut self, run: usize, layer: &str, points: &[[f64; 2]], paths: &[Vec<[f64; 2]>]) {
+        self.inner.overlay(run, layer, points, paths);
+    }
     fn sample(&mut self, t: SimTime, s: &RobotSample<'_>) {
         let shifted = RobotSample { robot: s.robot + self.offset, ..s.clone() };
         self.inner.sample(t, &shifted);
