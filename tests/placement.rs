@@ -4,35 +4,10 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
 
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+mod common;
 
-fn locus(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_locus"))
-        .current_dir(ROOT)
-        .args(args)
-        .stdin(Stdio::null())
-        .output()
-        .expect("run locus")
-}
-
-fn run_ok(experiment: &str, out: &Path, extra: &[&str]) -> Value {
-    let mut args = vec!["run", experiment, "--out", out.to_str().expect("utf-8 path")];
-    args.extend_from_slice(extra);
-    let o = locus(&args);
-    assert!(o.status.success(), "locus {args:?} failed:\n{}", String::from_utf8_lossy(&o.stderr));
-    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary is JSON")
-}
-
-fn f(v: &Value, path: &[&str]) -> f64 {
-    let mut cur = v;
-    for p in path {
-        cur = &cur[*p];
-    }
-    cur.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {cur}"))
-}
+use common::{ROOT, f, locus, run_ok, variant_of};
 
 /// The solutions of configuration `name` (`camera`, `rgbd`, `no_rgbd`).
 fn solutions<'a>(sm: &'a Value, name: &str) -> &'a Vec<Value> {
@@ -44,15 +19,6 @@ fn solutions<'a>(sm: &'a Value, name: &str) -> &'a Vec<Value> {
         .unwrap_or_else(|| panic!("no config {name}"))["solutions"]
         .as_array()
         .expect("solutions")
-}
-
-fn variant_of(base: &str, from: &str, to: &str) -> (tempfile::TempDir, String) {
-    let src = std::fs::read_to_string(Path::new(ROOT).join(base)).expect("read experiment");
-    assert!(src.contains(from), "{base} must contain {from:?}");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let path = dir.path().join("bad.ron");
-    std::fs::write(&path, src.replacen(from, to, 1)).expect("write fixture");
-    (dir, path.to_string_lossy().into_owned())
 }
 
 /// `run` exits 2 with every `expect` on stderr and writes nothing.

@@ -1213,16 +1213,7 @@ impl Simulation {
         match radio.medium.receive(&response, Device::Tag(robot), pos, &radio.cfg) {
             Ok(()) => match radio.cfg.twr {
                 TwrScheme::SsTwr => {
-                    let los = self.world.line_of_sight(radio.cfg.anchors[a], pos);
-                    let range = radio.cfg.errors.sample(
-                        TwrScheme::SsTwr,
-                        radio.cfg.reply_delay_ns,
-                        tag.clock_ppm,
-                        radio.anchors[a].clock_ppm,
-                        dist(radio.cfg.anchors[a], pos),
-                        los,
-                        &mut tag.rng,
-                    );
+                    let range = measure_range(&self.world, radio, a, pos, tag.clock_ppm, &mut tag.rng);
                     round.ranges.push((a, range));
                     tag.stats.ranges += 1;
                     radio.anchors[a].engaged = None;
@@ -1263,16 +1254,7 @@ impl Simulation {
         let a = flight.anchor;
         match radio.medium.receive(&last, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg) {
             Ok(()) => {
-                let los = self.world.line_of_sight(radio.cfg.anchors[a], pos);
-                let range = radio.cfg.errors.sample(
-                    TwrScheme::DsTwr,
-                    radio.cfg.reply_delay_ns,
-                    tag.clock_ppm,
-                    radio.anchors[a].clock_ppm,
-                    dist(radio.cfg.anchors[a], pos),
-                    los,
-                    &mut tag.rng,
-                );
+                let range = measure_range(&self.world, radio, a, pos, tag.clock_ppm, &mut tag.rng);
                 round.ranges.push((a, range));
                 tag.stats.ranges += 1;
             }
@@ -1377,6 +1359,28 @@ impl Simulation {
             frames: radio.frames,
         })
     }
+}
+
+/// The range a completed exchange with anchor `a` measures for a tag at `pos`: the radio's
+/// error model (noise, clock drift of the scheme, NLOS bias when a solid blocks the ray).
+fn measure_range(
+    world: &World,
+    radio: &RadioState,
+    a: usize,
+    pos: [f64; 2],
+    tag_ppm: f64,
+    rng: &mut ChaCha8Rng,
+) -> f64 {
+    let anchor = radio.cfg.anchors[a];
+    radio.cfg.errors.sample(
+        radio.cfg.twr,
+        radio.cfg.reply_delay_ns,
+        tag_ppm,
+        radio.anchors[a].clock_ppm,
+        dist(anchor, pos),
+        world.line_of_sight(anchor, pos),
+        rng,
+    )
 }
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {

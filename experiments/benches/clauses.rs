@@ -40,7 +40,7 @@ fn bench(c: &mut Criterion) {
     // Table 4.5 with RGB-D at 5 Hz, 50 paths.
     let body = Body::FriWalk(FriWalk::default());
     let sda = Sda { r_min_m: 0.8, r_max_m: 2.5, aperture_rad: std::f64::consts::FRAC_PI_3 };
-    let camera = ArucoCamera { sda: sda.clone(), miss_probability: 0.4, ..ArucoCamera::friwalk() };
+    let camera = ArucoCamera { sda, miss_probability: 0.4, ..ArucoCamera::friwalk() };
     let rgbd = RgbdCamera { sda, ..RgbdCamera::table_4_5() };
     let (r_in, _) = camera.sda.inscribed_circle();
     let cands = candidates::lattice(&world, candidates::spacing_for_sda(r_in), &[], None).expect("lattice");

@@ -1,0 +1,49 @@
+//! Helpers shared by the end-to-end test binaries of the studies.
+#![allow(dead_code)] // each test binary uses its own subset
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+
+/// The repository root (the tests run the binary from there).
+pub const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// Runs the `locus` binary from the repository root with no standard input.
+pub fn locus(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_locus"))
+        .current_dir(ROOT)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run locus")
+}
+
+/// `locus run EXPERIMENT --out OUT EXTRA...`, which must succeed; returns `summary.json`.
+pub fn run_ok(experiment: &str, out: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["run", experiment, "--out", out.to_str().expect("utf-8 path")];
+    args.extend_from_slice(extra);
+    let o = locus(&args);
+    assert!(o.status.success(), "locus {args:?} failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary is JSON")
+}
+
+/// The number at `path` in `v`.
+pub fn f(v: &Value, path: &[&str]) -> f64 {
+    let mut cur = v;
+    for p in path {
+        cur = &cur[*p];
+    }
+    cur.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {cur}"))
+}
+
+/// A copy of the shipped experiment `base` with its first `from` replaced by `to`, written
+/// as `bad.ron` in a fresh temporary directory (kept alive by the returned guard).
+pub fn variant_of(base: &str, from: &str, to: &str) -> (tempfile::TempDir, String) {
+    let src = std::fs::read_to_string(Path::new(ROOT).join(base)).expect("read experiment");
+    assert!(src.contains(from), "{base} must contain {from:?}");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("bad.ron");
+    std::fs::write(&path, src.replacen(from, to, 1)).expect("write fixture");
+    (dir, path.to_string_lossy().into_owned())
+}
