@@ -58,6 +58,7 @@ fn radio(world: &World) -> RadioConfig {
         errors: RangeErrorModel::default(),
         energy: EnergyModel::default(),
         anchors: world.anchors().iter().map(|a| a.position).collect(),
+        retry_backoff_ns: None,
     }
 }
 

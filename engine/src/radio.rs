@@ -66,6 +66,10 @@ pub struct RadioConfig {
     pub energy: EnergyModel,
     /// Anchor positions `[x, y]`, m.
     pub anchors: Vec<[f64; 2]>,
+    /// After a round that delivered no range the tag does not ask again for a random time
+    /// in `[0, 2^f x base)`, `f` the failures in a row (capped at 10); `None`: it asks at the
+    /// next encoder sample its trigger wants (the thesis's policy).
+    pub retry_backoff_ns: Option<u64>,
 }
 
 impl RadioConfig {
@@ -331,6 +335,7 @@ mod tests {
             errors: RangeErrorModel::default(),
             energy: EnergyModel::default(),
             anchors: vec![[0.0, 0.0]],
+            retry_backoff_ns: None,
         }
     }
 

@@ -330,6 +330,10 @@ struct TagState {
     requested: bool,
     round: Option<Round>,
     stats: TagStats,
+    /// Rounds in a row that delivered no range, and the time before which the tag does not
+    /// ask again (the retry backoff of [`RadioConfig::retry_backoff_ns`]).
+    failures: u32,
+    quiet_until: SimTime,
 }
 
 /// A ranging round: one exchange with each anchor believed in range, in turn.
@@ -611,6 +615,8 @@ impl Simulation {
                         requested: false,
                         round: None,
                         stats: TagStats::default(),
+                        failures: 0,
+                        quiet_until: SimTime::ZERO,
                     }))
                 }
             };
@@ -913,7 +919,7 @@ impl Simulation {
                     tag.last_reading = Some(reading);
                     // A request while a round is still running is dropped: that round's ranges
                     // are the measurement the trigger asks for.
-                    if decision.request && tag.round.is_none() {
+                    if decision.request && tag.round.is_none() && t >= tag.quiet_until {
                         tag.requested = true;
                     }
                 }
@@ -1295,6 +1301,18 @@ impl Simulation {
         let cfg = radio.cfg.clone();
         let r = &mut self.robots[robot];
         let Some(round) = r.tag.as_deref_mut().and_then(|tag| tag.round.take()) else { return Ok(()) };
+        if let (Some(base_ns), Some(tag)) = (cfg.retry_backoff_ns, r.tag.as_deref_mut()) {
+            // Binary exponential backoff after rounds that got nothing: without it, a
+            // covariance trigger asks again at every encoder sample while the channel is
+            // congested, and the retries congest it further (uwb_fleet).
+            if round.ranges.is_empty() {
+                tag.failures = (tag.failures + 1).min(10);
+                let window = base_ns.saturating_mul(1u64 << tag.failures);
+                tag.quiet_until = t.plus_nanos(tag.rng.random_range(0..window.max(1)));
+            } else {
+                tag.failures = 0;
+            }
+        }
         if round.ranges.is_empty() {
             sink.event(
                 t,

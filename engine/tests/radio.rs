@@ -66,6 +66,7 @@ fn radio(world: &World, twr: TwrScheme, access: Access) -> RadioConfig {
         },
         energy: EnergyModel::default(),
         anchors: world.anchors().iter().map(|a| a.position).collect(),
+        retry_backoff_ns: None,
     }
 }
 
@@ -752,4 +753,40 @@ fn tags_that_collide_once_do_not_collide_in_lockstep_forever() {
             }
         }
     }
+}
+
+/// Retry backoff: with a trigger that asks at every encoder sample (a bound no fix can meet),
+/// 30 tags on ALOHA keep the channel saturated and most rounds come back empty; with a
+/// binary-exponential backoff after empty rounds the tags ask less, collide less per round,
+/// and a larger share of their rounds delivers ranges.
+#[test]
+fn retry_backoff_after_empty_rounds_relieves_a_saturated_channel() {
+    let world = uwb_arena();
+    let greedy = TriggerSpec::Guarantee { lambda_m: 0.01, psi: 0.99 };
+    let fleet: Vec<RobotConfig> = circling_fleet()
+        .into_iter()
+        .map(|mut r| {
+            r.tag = Some(TagConfig { trigger: greedy });
+            r
+        })
+        .collect();
+    let stats = |backoff: Option<u64>| {
+        let mut cfg = radio(&world, TwrScheme::SsTwr, Access::Aloha);
+        cfg.retry_backoff_ns = backoff;
+        let (sim, _) = run(world.clone(), fleet.clone(), Some(cfg), 5, FLEET_DURATION_S, 1);
+        let report = sim.radio_report().expect("a radio system");
+        let rounds = total(&report, |s| s.rounds) as f64;
+        let useful = total(&report, |s| s.rounds_with_ranges) as f64;
+        let collided = total(&report, |s| s.frames_collided) as f64;
+        (rounds, useful / rounds, collided / rounds)
+    };
+    let (rounds_plain, useful_plain, coll_plain) = stats(None);
+    let (rounds_backoff, useful_backoff, coll_backoff) = stats(Some(20_000_000));
+    // Measured: 6 653 rounds, 5.9 % with ranges, 4.8 collided frames per round without the
+    // backoff; 2 441 rounds, 47 %, 3.6 with it.
+    // Thousands of rounds in each case: these are not Monte Carlo noise.
+    assert!(rounds_plain > 1000.0, "the trigger saturates the channel: {rounds_plain} rounds");
+    assert!(rounds_backoff < rounds_plain, "{rounds_backoff} vs {rounds_plain} rounds");
+    assert!(coll_backoff < coll_plain, "collisions per round {coll_backoff} vs {coll_plain}");
+    assert!(useful_backoff > useful_plain, "useful rounds {useful_backoff} vs {useful_plain}");
 }

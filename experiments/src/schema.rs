@@ -323,6 +323,10 @@ pub struct RadioSpec {
     /// Tag energy model.
     #[serde(default)]
     pub energy: locus_sensors::uwb::EnergyModel,
+    /// After a round that got no range, wait a random binary-exponential backoff of this base
+    /// (ms) before asking again (default none: ask at the next sample the trigger wants).
+    #[serde(default)]
+    pub retry_backoff_ms: Option<f64>,
 }
 
 fn default_twr() -> locus_sensors::uwb::TwrScheme {
@@ -491,6 +495,9 @@ pub struct VariantSpec {
     /// Ranging scheme.
     #[serde(default)]
     pub twr: Option<locus_sensors::uwb::TwrScheme>,
+    /// Retry backoff base after an empty round, ms (see `radio.retry_backoff_ms`).
+    #[serde(default)]
+    pub retry_backoff_ms: Option<f64>,
 }
 
 /// Parameters of the consistency study.
@@ -660,6 +667,9 @@ impl RadioSpec {
         }
         positive(&f("range_max_m"), self.range_max_m)?;
         positive(&f("path_loss_exponent"), self.path_loss_exponent)?;
+        if let Some(ms) = self.retry_backoff_ms {
+            backoff_ms(&f("retry_backoff_ms"), ms)?;
+        }
         if let Some(db) = self.capture_threshold_db
             && !db.is_finite()
         {
@@ -667,6 +677,15 @@ impl RadioSpec {
         }
         self.access.validate(&f("access"))
     }
+}
+
+/// A retry backoff base: positive, at most one second.
+fn backoff_ms(field: &str, ms: f64) -> Result<(), InputError> {
+    positive(field, ms)?;
+    if ms > 1000.0 {
+        return Err(InputError::field(field, format!("must be at most 1000 ms, got {ms}")));
+    }
+    Ok(())
 }
 
 /// A positive time in microseconds of at most one second (longer MAC timings are mistakes,
@@ -1020,6 +1039,9 @@ impl Experiment {
             }
             if let Some(a) = &v.access {
                 a.validate(&f("access"))?;
+            }
+            if let Some(ms) = v.retry_backoff_ms {
+                backoff_ms(&f("retry_backoff_ms"), ms)?;
             }
         }
         Ok(())

@@ -210,16 +210,17 @@ fn us_to_ns(us: f64) -> u64 {
 /// The engine's radio system for `spec` in `world` with `tags` robots carrying tags: the
 /// world's anchors, the exchange timing checked (reply delay, TDMA slot length).
 pub fn radio_config(spec: &RadioSpec, world: &World, tags: usize) -> Result<RadioConfig, InputError> {
-    radio_config_with(spec, &spec.access, spec.twr, spec.errors.variance_m2, world, tags)
+    radio_config_with(spec, &spec.access, spec.twr, spec.errors.variance_m2, spec.retry_backoff_ms, world, tags)
 }
 
-/// [`radio_config`] with the access scheme, ranging scheme and range variance replaced
+/// [`radio_config`] with the access scheme, ranging scheme, range variance and retry backoff replaced
 /// (a tracking variant's overrides).
 pub fn radio_config_with(
     spec: &RadioSpec,
     access: &AccessSpec,
     twr: locus_sensors::uwb::TwrScheme,
     variance_m2: f64,
+    retry_backoff_ms: Option<f64>,
     world: &World,
     tags: usize,
 ) -> Result<RadioConfig, InputError> {
@@ -257,6 +258,7 @@ pub fn radio_config_with(
         errors,
         energy: spec.energy.clone(),
         anchors: world.anchors().iter().map(|a| a.position).collect(),
+        retry_backoff_ns: retry_backoff_ms.map(|ms| (ms * 1e6).round() as u64),
     };
     cfg.exchange().map_err(|e| {
         let field = match e.field.as_str() {
