@@ -184,3 +184,27 @@ fn ewap_held_out_paths_meet_xi() {
     assert!(f(&solutions(&r8, "camera")[0], &["greedy"]) <= f(&solutions(&r4, "camera")[0], &["greedy"]));
     assert!(f(&r8, &["metrics", "candidates"]) < f(&r4, &["metrics", "candidates"]));
 }
+
+/// Social-force pedestrians in the corridor with a zone where no landmark may go (thesis
+/// 4.4, Fig. 4.6 (b)): the placement runs end to end, no landmark lands in the zone, and the
+/// windows the zone leaves without candidates are reported.
+#[test]
+fn social_force_paths_with_a_no_landmark_zone() {
+    let zone = "no_landmark_zones: [[(20.0, -1.0), (40.0, -1.0), (40.0, 5.0), (20.0, 5.0)]],\n        paths: SocialForce(count: 60),";
+    let (_d1, free) = variant_of(CORRIDOR, "paths: Corridor(count: 100),", "paths: SocialForce(count: 60),");
+    let (_d2, zoned) = variant_of(CORRIDOR, "paths: Corridor(count: 100),", zone);
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let a = run_ok(&free, &tmp.path().join("free"), &["--runs", "1"]);
+    let b = run_ok(&zoned, &tmp.path().join("zoned"), &["--runs", "1"]);
+    assert_eq!(f(&a, &["metrics", "paths"]), 60.0);
+    assert!(f(&b, &["metrics", "candidates"]) < f(&a, &["metrics", "candidates"]));
+    let csv = std::fs::read_to_string(tmp.path().join("zoned/landmarks.csv")).expect("landmarks.csv");
+    for line in csv.lines().skip(1) {
+        let cols: Vec<&str> = line.split(',').collect();
+        let (x, y): (f64, f64) = (cols[3].parse().expect("x"), cols[4].parse().expect("y"));
+        assert!(!((20.0..=40.0).contains(&x) && (-1.0..=5.0).contains(&y)), "landmark in the zone: {line}");
+    }
+    // Windows inside the zone see no candidate: they are counted, not silently dropped.
+    let windows = |sm: &Value| f(&sm["metrics"]["configs"][1], &["windows_without_candidates"]);
+    assert!(windows(&b) >= windows(&a));
+}
