@@ -84,7 +84,7 @@ pub struct Track {
     pub max_up_m: f64,
     /// Largest true position error, m.
     pub max_error_m: f64,
-    /// Position errors (x, y) just before each landmark detection, m.
+    /// Position errors (x, y) just before the first detection of each sighting, m.
     pub before_fix: Vec<[f64; 2]>,
 }
 
@@ -403,6 +403,11 @@ impl Placement {
 /// Collects a validation run.
 struct Collector {
     tracks: Vec<Track>,
+    /// Camera frame period, and the time of the last detection: only the first detection of
+    /// a sighting (after at least one frame without) counts as "just before a detection"
+    /// (thesis Fig. 4.11); the following frames re-detect the same landmark 10-200 ms later.
+    frame_ns: u64,
+    last_fix: Option<SimTime>,
 }
 
 impl Sink for Collector {
@@ -414,10 +419,15 @@ impl Sink for Collector {
             tr.max_error_m = tr.max_error_m.max(err);
         }
     }
-    fn event(&mut self, _t: SimTime, event: &SimEvent) {
+    fn event(&mut self, t: SimTime, event: &SimEvent) {
         if let SimEvent::LandmarkDetected { truth, before, .. } = event {
-            for (k, b) in before.iter().enumerate() {
-                self.tracks[k].before_fix.push([b.pose.x_m - truth.x_m, b.pose.y_m - truth.y_m]);
+            let new_sighting =
+                self.last_fix.is_none_or(|l| t.as_nanos() - l.as_nanos() > self.frame_ns + self.frame_ns / 2);
+            self.last_fix = Some(t);
+            if new_sighting {
+                for (k, b) in before.iter().enumerate() {
+                    self.tracks[k].before_fix.push([b.pose.x_m - truth.x_m, b.pose.y_m - truth.y_m]);
+                }
             }
         }
     }
@@ -440,7 +450,11 @@ impl Study for Placement {
                 paths.push(Vec::new());
                 continue;
             };
-            let mut col = Collector { tracks: vec![Track::default(); 2] };
+            let frame_ns = match &self.params.body {
+                Body::FriWalk(fw) => (fw.odometry_period_s * 1e9).round() as u64,
+                Body::Unicycle(_) => 0,
+            };
+            let mut col = Collector { tracks: vec![Track::default(); 2], frame_ns, last_fix: None };
             // The recording shows the first held-out path of run 0.
             if k == 0 {
                 let mut tee = Tee::new(vec![&mut col, extra]);
