@@ -125,16 +125,16 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::List => {
+            // One column as wide as the longest file name.
+            let width = shipped::SHIPPED.iter().map(|(f, _)| "experiments/".len() + f.len()).max().unwrap_or(24);
             for (file, source) in shipped::SHIPPED {
                 let origin = Path::new("experiments").join(file);
+                let shown = origin.display().to_string();
                 match LoadedExperiment::from_str(source, &origin, Path::new("experiments")) {
-                    Ok(l) => println!(
-                        "{:<24} {:<12} {}",
-                        origin.display(),
-                        l.experiment.study.name(),
-                        l.experiment.description
-                    ),
-                    Err(e) => println!("{:<24} (invalid: {e})", origin.display()),
+                    Ok(l) => {
+                        println!("{shown:<width$} {:<12} {}", l.experiment.study.name(), l.experiment.description)
+                    }
+                    Err(e) => println!("{shown:<width$} (invalid: {e})"),
                 }
             }
             Ok(())
