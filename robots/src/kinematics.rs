@@ -228,43 +228,12 @@ impl Unicycle {
     }
 }
 
-/// Where a sensor sits on the body, in the body frame B (x forward, y left).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Mount {
-    /// Forward offset from the body origin in metres.
-    pub x_m: f64,
-    /// Leftward offset from the body origin in metres.
-    pub y_m: f64,
-    /// Yaw of the sensor relative to the body x axis in radians.
-    pub theta_rad: f64,
-}
-
-impl Mount {
-    /// Checks every field.
-    pub fn validate(&self) -> Result<(), ParamError> {
-        params::finite("x_m", self.x_m)?;
-        params::finite("y_m", self.y_m)?;
-        params::finite("theta_rad", self.theta_rad)
-    }
-
-    /// The world pose of the sensor when the body is at `body`.
-    pub fn world_pose(&self, body: &Pose) -> Pose {
-        let (s, c) = body.theta_rad.sin_cos();
-        Pose::new(
-            body.x_m + c * self.x_m - s * self.y_m,
-            body.y_m + s * self.x_m + c * self.y_m,
-            body.theta_rad + self.theta_rad,
-        )
-    }
-}
-
 /// The FriWalk smart walker (thesis 4.1.2): unicycle kinematics integrated with the Euler
 /// model (4.2), velocity inputs with correlated noise `E`.
 ///
 /// `Default` is thesis Table 4.4 (`E`, `t_s`) plus geometry the thesis does not tabulate,
-/// chosen for a rollator-sized walker: 0.6 m track, 0.1 m rear wheels, front camera 0.8 m
-/// ahead of the rear axle on the centre line looking forward.
+/// chosen for a rollator-sized walker: 0.6 m track, 0.1 m rear wheels. Its cameras (and where
+/// they sit on it) are sensors: see `locus_sensors::camera` and `locus_sensors::rgbd`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FriWalk {
@@ -280,8 +249,6 @@ pub struct FriWalk {
     pub sigma_v_omega: f64,
     /// Sampling period `t_s` at which `E` was calibrated, in seconds (Table 4.4: 0.2 s).
     pub odometry_period_s: f64,
-    /// Pose of the landmark camera on the body.
-    pub camera_mount: Mount,
 }
 
 impl Default for FriWalk {
@@ -293,7 +260,6 @@ impl Default for FriWalk {
             sigma_omega2_rad2ps2: 20e-6,
             sigma_v_omega: 2e-6,
             odometry_period_s: 0.2,
-            camera_mount: Mount { x_m: 0.8, y_m: 0.0, theta_rad: 0.0 },
         }
     }
 }
@@ -317,8 +283,7 @@ impl FriWalk {
                 ),
             ));
         }
-        params::positive("odometry_period_s", self.odometry_period_s)?;
-        self.camera_mount.validate().map_err(|e| e.nested("camera_mount"))
+        params::positive("odometry_period_s", self.odometry_period_s)
     }
 
     /// The covariance `E` of `[v, omega]` at the calibration period `t_s`.
@@ -770,8 +735,8 @@ mod tests {
         let mut f = FriWalk { sigma_v_omega: 1e-3, ..FriWalk::default() };
         assert_eq!(f.validate().unwrap_err().field, "sigma_v_omega");
         f.sigma_v_omega = 0.0;
-        f.camera_mount.x_m = f64::NAN;
-        assert_eq!(f.validate().unwrap_err().field, "camera_mount.x_m");
+        f.odometry_period_s = 0.0;
+        assert_eq!(f.validate().unwrap_err().field, "odometry_period_s");
         assert!(FriWalk::default().validate().is_ok());
         assert!(unicycle().validate().is_ok());
     }
@@ -791,13 +756,6 @@ mod tests {
             )
             .is_err()
         );
-    }
-
-    #[test]
-    fn mount_world_pose() {
-        let m = Mount { x_m: 0.8, y_m: 0.1, theta_rad: 0.2 };
-        let w = m.world_pose(&Pose::new(1.0, 2.0, PI / 2.0));
-        assert!(pose_close(&w, &Pose::new(0.9, 2.8, PI / 2.0 + 0.2), 1e-15));
     }
 
     /// Whitened sample covariance `L^-1 S L^-T` of `errors` against the model covariance `p`.

@@ -16,7 +16,7 @@ pub mod triggers;
 
 pub use drives::{Command, Drive, DriveError, DriveSpec, SpeedLimits};
 pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
-pub use kinematics::{Body, FriWalk, Mount, OdometryInput, Unicycle};
+pub use kinematics::{Body, FriWalk, OdometryInput, Unicycle};
 pub use locus_worlds::{Pose, wrap_angle};
 pub use params::ParamError;
 pub use triggers::{Trigger, TriggerSpec};

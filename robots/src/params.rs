@@ -2,8 +2,8 @@
 
 /// A parameter that failed validation: which field, and what was expected.
 ///
-/// `field` is the serde name of the offending field (nested fields are dotted, e.g.
-/// `camera_mount.x_m`), so the experiment layer can point at the right line of a RON file.
+/// `field` is the serde name of the offending field, so the experiment layer can point at the
+/// right line of a RON file (it prefixes the path of the value, e.g. `robots[0].body.`).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("invalid `{field}`: {message}")]
 pub struct ParamError {
@@ -17,12 +17,6 @@ impl ParamError {
     /// A new error for `field`.
     pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self { field: field.into(), message: message.into() }
-    }
-
-    /// The same error with `prefix.` prepended to the field (for nested parameter types).
-    pub(crate) fn nested(mut self, prefix: &str) -> Self {
-        self.field = format!("{prefix}.{}", self.field);
-        self
     }
 }
 
@@ -63,6 +57,5 @@ mod tests {
         assert!(positive("x", f64::NAN).is_err());
         assert!(finite("x", f64::INFINITY).is_err());
         assert!(finite("x", -3.0).is_ok());
-        assert_eq!(ParamError::new("x_m", "m").nested("camera_mount").field, "camera_mount.x_m");
     }
 }

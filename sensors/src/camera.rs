@@ -20,8 +20,8 @@ use crate::PoseFix;
 pub const SDA_TOLERANCE_M: f64 = 1e-9;
 
 /// Where the FriWalk's front camera sits: 0.8 m ahead of the rear axle on the centre line,
-/// looking forward. The thesis does not tabulate it; this is the value of the FriWalk body in
-/// `locus-robots` (`FriWalk::default().camera_mount`), used by every preset here.
+/// looking forward (the thesis does not tabulate it; chosen for a rollator-sized walker), used
+/// by every preset here.
 pub const FRIWALK_CAMERA_MOUNT: CameraMount = CameraMount { x_m: 0.8, y_m: 0.0, theta_rad: 0.0 };
 
 /// A camera parameter that failed validation: which field, and what was expected.
