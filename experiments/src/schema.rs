@@ -460,6 +460,20 @@ pub enum PolicyTrigger {
     },
 }
 
+impl PolicyTrigger {
+    /// The robots' trigger of a policy with its own parameters; `None` for `Matched`, whose
+    /// rate comes from another policy's runs.
+    pub fn fixed(&self) -> Option<locus_robots::TriggerSpec> {
+        use locus_robots::TriggerSpec;
+        match *self {
+            PolicyTrigger::Periodic { f_hz } => Some(TriggerSpec::Periodic { f_hz }),
+            PolicyTrigger::Guarantee { lambda_m, psi } => Some(TriggerSpec::Guarantee { lambda_m, psi }),
+            PolicyTrigger::Eigen { lambda_m, psi } => Some(TriggerSpec::Eigen { lambda_m, psi }),
+            PolicyTrigger::Matched { .. } => None,
+        }
+    }
+}
+
 /// A statistic of pseudo-frequencies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Statistic {
@@ -984,38 +998,27 @@ impl Experiment {
             if p.policies[..i].iter().any(|o| o.name == pol.name) {
                 return Err(InputError::field(f("name"), format!("policy name {:?} is used twice", pol.name)));
             }
-            let spec = match &pol.trigger {
-                PolicyTrigger::Periodic { f_hz } => locus_robots::TriggerSpec::Periodic { f_hz: *f_hz },
-                PolicyTrigger::Guarantee { lambda_m, psi } => {
-                    locus_robots::TriggerSpec::Guarantee { lambda_m: *lambda_m, psi: *psi }
-                }
-                PolicyTrigger::Eigen { lambda_m, psi } => {
-                    locus_robots::TriggerSpec::Eigen { lambda_m: *lambda_m, psi: *psi }
-                }
-                PolicyTrigger::Matched { policy, .. } => {
-                    match p.policies.iter().find(|o| &o.name == policy) {
-                        Some(o)
-                            if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
-                        }
-                        Some(_) => {
-                            return Err(InputError::field(
-                                f("trigger.policy"),
-                                format!(
-                                    "policy {policy:?} has a fixed rate; match an adaptive (Guarantee or Eigen) policy"
-                                ),
-                            ));
-                        }
-                        None => {
-                            return Err(InputError::field(
-                                f("trigger.policy"),
-                                format!("no policy is named {policy:?}"),
-                            ));
-                        }
+            if let PolicyTrigger::Matched { policy, .. } = &pol.trigger {
+                match p.policies.iter().find(|o| &o.name == policy) {
+                    Some(o) if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
                     }
-                    continue;
+                    Some(_) => {
+                        return Err(InputError::field(
+                            f("trigger.policy"),
+                            format!(
+                                "policy {policy:?} has a fixed rate; match an adaptive (Guarantee or Eigen) policy"
+                            ),
+                        ));
+                    }
+                    None => {
+                        return Err(InputError::field(f("trigger.policy"), format!("no policy is named {policy:?}")));
+                    }
                 }
-            };
-            spec.validate().map_err(|e| InputError::field(f(&format!("trigger.{}", e.field)), e.message))?;
+                continue;
+            }
+            if let Some(spec) = pol.trigger.fixed() {
+                spec.validate().map_err(|e| InputError::field(f(&format!("trigger.{}", e.field)), e.message))?;
+            }
         }
         for (i, v) in p.variants.iter().enumerate() {
             let f = |s: &str| format!("study.variants[{i}].{s}");

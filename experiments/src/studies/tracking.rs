@@ -172,15 +172,6 @@ impl Sink for Shifted<'_, '_> {
     }
 }
 
-fn trigger_of(t: &PolicyTrigger) -> Option<TriggerSpec> {
-    match *t {
-        PolicyTrigger::Periodic { f_hz } => Some(TriggerSpec::Periodic { f_hz }),
-        PolicyTrigger::Guarantee { lambda_m, psi } => Some(TriggerSpec::Guarantee { lambda_m, psi }),
-        PolicyTrigger::Eigen { lambda_m, psi } => Some(TriggerSpec::Eigen { lambda_m, psi }),
-        PolicyTrigger::Matched { .. } => None,
-    }
-}
-
 /// The drive with its speed replaced.
 fn with_speed(d: &DriveSpec, v: f64) -> Option<DriveSpec> {
     let mut d = d.clone();
@@ -259,7 +250,7 @@ impl Tracking {
             let radio = Arc::new(radio);
             for (pi, p) in params.policies.iter().enumerate() {
                 // Matched policies get their rate below, once their reference has a cell.
-                let trigger = trigger_of(&p.trigger).unwrap_or(TriggerSpec::Periodic { f_hz: 1.0 });
+                let trigger = p.trigger.fixed().unwrap_or(TriggerSpec::Periodic { f_hz: 1.0 });
                 cells.push(Cell { variant: vi, policy: pi, trigger, robots: robots.clone(), radio: radio.clone() });
             }
         }
