@@ -1064,8 +1064,7 @@ impl Simulation {
     }
 
     fn tag_mut(&mut self, robot: usize) -> &mut TagState {
-        // Radio events are only scheduled for robots with a tag.
-        self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag")
+        tag_of(&mut self.robots, robot)
     }
 
     /// Starts the next exchange of the robot's round (or finishes the round), subject to the
@@ -1148,15 +1147,12 @@ impl Simulation {
         let Some(radio) = self.radio.as_mut() else { return };
         let poll_ns = radio.exchange.frames[0].airtime_ns;
         let poll = Frame { tx: Device::Tag(robot), tx_pos: pos, start_ns: t, end_ns: t + poll_ns };
-        radio.medium.transmit(poll);
-        radio.frames += 1;
-        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let tag = tag_of(&mut self.robots, robot);
         let Some(round) = tag.round.as_mut() else { return };
+        radio.tag_sends(&mut tag.stats, poll);
         let anchor = round.targets[round.next];
         round.flight = Some(InFlight { anchor, poll, response: None, last: None });
         tag.stats.exchanges += 1;
-        tag.stats.frames_sent += 1;
-        tag.stats.tx_ns += poll_ns;
         self.queue.push(SimTime(poll.end_ns), Phase::Sensor, Ev::PollEnd { robot });
     }
 
@@ -1173,7 +1169,7 @@ impl Simulation {
         let Some(radio) = self.radio.as_mut() else { return };
         radio.prune(t);
         let resp = radio.exchange.frames[1].clone();
-        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let tag = tag_of(&mut self.robots, robot);
         let Some(flight) = tag.round.as_mut().and_then(|r| r.flight.as_mut()) else { return };
         let a = flight.anchor;
         let resp_start = flight.poll.start_ns + resp.start_offset_ns;
@@ -1211,7 +1207,7 @@ impl Simulation {
         let pos = self.poses[robot].position();
         let Some(radio) = self.radio.as_mut() else { return };
         radio.prune(t);
-        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let tag = tag_of(&mut self.robots, robot);
         let Some(round) = tag.round.as_mut() else { return };
         let Some(flight) = round.flight.as_mut() else { return };
         let Some(response) = flight.response else { return };
@@ -1230,11 +1226,8 @@ impl Simulation {
                     let start = flight.poll.start_ns + fin.start_offset_ns;
                     let frame =
                         Frame { tx: Device::Tag(robot), tx_pos: pos, start_ns: start, end_ns: start + fin.airtime_ns };
-                    radio.medium.transmit(frame);
-                    radio.frames += 1;
+                    radio.tag_sends(&mut tag.stats, frame);
                     flight.last = Some(frame);
-                    tag.stats.frames_sent += 1;
-                    tag.stats.tx_ns += fin.airtime_ns;
                     self.queue.push(SimTime(frame.end_ns), Phase::Sensor, Ev::FinalEnd { robot });
                 }
             },
@@ -1253,7 +1246,7 @@ impl Simulation {
         let pos = self.poses[robot].position();
         let Some(radio) = self.radio.as_mut() else { return };
         radio.prune(t);
-        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let tag = tag_of(&mut self.robots, robot);
         let Some(round) = tag.round.as_mut() else { return };
         let Some(flight) = round.flight.as_ref() else { return };
         let Some(last) = flight.last else { return };
@@ -1276,7 +1269,7 @@ impl Simulation {
         let pos = self.poses[robot].position();
         let Some(radio) = &self.radio else { return Ok(()) };
         let anchors = &radio.cfg.anchors;
-        let tag = self.robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag");
+        let tag = tag_of(&mut self.robots, robot);
         let Some(round) = tag.round.as_mut() else { return Ok(()) };
         if let Some(a) = round.targets.get(round.next).copied() {
             let range_m = round.ranges.last().filter(|(ra, _)| *ra == a).map(|(_, r)| *r);
@@ -1376,6 +1369,22 @@ impl Simulation {
             busy_ns: radio.medium.busy_ns(self.now.0),
             frames: radio.frames,
         })
+    }
+}
+
+/// The tag of robot `robot`: radio events are only scheduled for robots that carry one.
+fn tag_of(robots: &mut [RobotState], robot: usize) -> &mut TagState {
+    robots[robot].tag.as_deref_mut().expect("radio event for a robot without a tag")
+}
+
+impl RadioState {
+    /// A tag puts `frame` on the channel: the medium holds it, and its airtime counts on the
+    /// tag's transmitter.
+    fn tag_sends(&mut self, stats: &mut TagStats, frame: Frame) {
+        self.medium.transmit(frame);
+        self.frames += 1;
+        stats.frames_sent += 1;
+        stats.tx_ns += frame.end_ns - frame.start_ns;
     }
 }
 
