@@ -273,6 +273,12 @@ pub fn pose_error(est: &Pose, truth: &Pose) -> Vector3<f64> {
     Vector3::new(est.x_m - truth.x_m, est.y_m - truth.y_m, wrap_angle(est.theta_rad - truth.theta_rad))
 }
 
+/// `||e_xy||`, the planar position error of `est` against `truth` in metres (the quantity the
+/// guarantees of thesis (6.4) and (4.5) bound).
+pub fn position_error_m(est: &Pose, truth: &Pose) -> f64 {
+    ((est.x_m - truth.x_m).powi(2) + (est.y_m - truth.y_m).powi(2)).sqrt()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -413,7 +413,7 @@ struct Collector {
 impl Sink for Collector {
     fn sample(&mut self, _t: SimTime, s: &locus_engine::RobotSample<'_>) {
         for (k, e) in s.estimates.iter().enumerate() {
-            let err = ((e.pose.x_m - s.true_pose.x_m).powi(2) + (e.pose.y_m - s.true_pose.y_m).powi(2)).sqrt();
+            let err = locus_robots::metrics::position_error_m(&e.pose, &s.true_pose);
             let tr = &mut self.tracks[k];
             tr.max_up_m = tr.max_up_m.max(u_p(&e.covariance));
             tr.max_error_m = tr.max_error_m.max(err);

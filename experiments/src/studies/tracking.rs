@@ -113,7 +113,7 @@ impl Sink for Collector {
         self.hist = vec![0; BINS];
     }
     fn sample(&mut self, _t: SimTime, s: &RobotSample<'_>) {
-        let e = error_m(&s.estimates[0].pose, &s.true_pose);
+        let e = locus_robots::metrics::position_error_m(&s.estimates[0].pose, &s.true_pose);
         let r = &mut self.robots[s.robot];
         r.samples += 1;
         r.within += u64::from(e < self.lambda_m);
@@ -124,15 +124,11 @@ impl Sink for Collector {
         match event {
             SimEvent::RangingRequested { robot } => self.robots[*robot].requests_s.push(t.as_secs_f64()),
             SimEvent::RangingDone { robot, truth, before, .. } if !before.is_empty() => {
-                self.robots[*robot].worst_m.push(error_m(&before[0].pose, truth));
+                self.robots[*robot].worst_m.push(locus_robots::metrics::position_error_m(&before[0].pose, truth));
             }
             _ => {}
         }
     }
-}
-
-fn error_m(est: &Pose, truth: &Pose) -> f64 {
-    ((est.x_m - truth.x_m).powi(2) + (est.y_m - truth.y_m).powi(2)).sqrt()
 }
 
 /// Forwards a cell's telemetry to the run-0 sink with robot indices shifted, so the cells of
