@@ -491,9 +491,6 @@ impl Study for Placement {
                         "greedy_gap_to_optimum": s.exact.map(|e| s.greedy.len() as i64 - e as i64),
                         "paths_meeting_xi_by_clauses": Self::paths_satisfied(c, &s.greedy, nc),
                         "max_zeta": s.zeta.iter().copied().fold(0.0, f64::max),
-                        "greedy_time_s": s.greedy_time_s,
-                        "lp_time_s": s.lp_time_s,
-                        "exact_time_s": s.exact_time_s,
                     })
                 })
                 .collect();
@@ -504,7 +501,6 @@ impl Study for Placement {
                 "clauses_after_reduction": c.problem.clauses.len(),
                 "windows_without_candidates": c.empty_windows,
                 "candidates_seen": used,
-                "clause_generation_time_s": c.clause_time_s,
                 "cover_counter_meeting_detection_confidence": self.params.detection_confidence.and_then(|conf| Self::smallest_n(c, conf)),
                 "solutions": sols,
             }));
@@ -557,7 +553,6 @@ impl Study for Placement {
             "paths": self.paths.len(),
             "validation_paths": self.validation.len(),
             "validation_paths_skipped": skipped,
-            "path_generation_time_s": self.path_time_s,
             "configs": configs_json,
             "cover_counter_meeting_detection_confidence": self.cover_n,
             "deployment": {"config": self.configs[self.chosen.0].name, "n": chosen.n, "landmarks": chosen.greedy.len()},
@@ -711,8 +706,24 @@ impl Study for Placement {
             ));
         }
 
+        // Wall times go to their own file: summary.json stays byte-identical for any thread
+        // count and machine load (the exact MILP's time limit is the one input that can still
+        // change a result: `exact_status` says when it was hit).
+        let timings = json!({
+            "path_generation_s": self.path_time_s,
+            "configs": self.configs.iter().map(|c| json!({
+                "name": c.name,
+                "clause_generation_s": c.clause_time_s,
+                "solutions": c.solutions.iter().map(|s| json!({
+                    "n": s.n, "greedy_s": s.greedy_time_s, "lp_s": s.lp_time_s, "exact_s": s.exact_time_s,
+                })).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
+        });
+        let mut timings_text =
+            serde_json::to_string_pretty(&timings).map_err(|e| Error::Run(format!("serialising timings: {e}")))?;
+        timings_text.push('\n');
         // Deployment files.
-        let mut files = Vec::new();
+        let mut files = vec![("timings.json".to_string(), timings_text.into_bytes())];
         let mut lcsv = Csv::new(&["config", "n", "index", "x_m", "y_m"]);
         for c in &self.configs {
             for s in &c.solutions {
