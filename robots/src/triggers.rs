@@ -91,11 +91,11 @@ impl TriggerSpec {
 pub struct Decision {
     /// Ask for a measurement now.
     pub request: bool,
-    /// `Pr[ ||e_xy|| < lambda ]` of the current covariance (NaN for a periodic trigger, which
-    /// has no radius).
-    pub probability: f64,
-    /// The same for the covariance forecast at the next step.
-    pub forecast_probability: f64,
+    /// The criterion at the next step, from the forecast covariance: `Pr[ ||e_xy|| < lambda ]`
+    /// for a guarantee trigger, the major semi-axis of the `psi` ellipse (m) for an eigen
+    /// trigger, NaN for a periodic one. (Only what the decision needs is computed: the trigger
+    /// runs for every robot at every encoder sample.)
+    pub forecast: f64,
 }
 
 /// A trigger's state during a run.
@@ -153,22 +153,16 @@ impl Trigger {
                     let missed = (t_ns - self.next_due_ns) / period + 1;
                     self.next_due_ns += missed * period;
                 }
-                Decision { request, probability: f64::NAN, forecast_probability: f64::NAN }
+                Decision { request, forecast: f64::NAN }
             }
             TriggerSpec::Guarantee { lambda_m, psi } => {
-                let now = prob_within_radius(&position_block(cov), lambda_m);
                 let next = prob_within_radius(&position_block(&forecast(body, pose, cov, last_input)), lambda_m);
                 // A NaN (broken covariance) asks for a measurement: that is the safe side.
-                Decision { request: next.is_nan() || next < psi, probability: now, forecast_probability: next }
+                Decision { request: next.is_nan() || next < psi, forecast: next }
             }
             TriggerSpec::Eigen { lambda_m, psi } => {
-                let next_cov = forecast(body, pose, cov, last_input);
-                let axis = eigen_radius(&position_block(&next_cov), psi);
-                Decision {
-                    request: axis.is_nan() || axis > lambda_m,
-                    probability: prob_within_radius(&position_block(cov), lambda_m),
-                    forecast_probability: prob_within_radius(&position_block(&next_cov), lambda_m),
-                }
+                let axis = eigen_radius(&position_block(&forecast(body, pose, cov, last_input)), psi);
+                Decision { request: axis.is_nan() || axis > lambda_m, forecast: axis }
             }
         }
     }
@@ -228,10 +222,11 @@ mod tests {
             cov = a * cov * a.transpose() + q;
             pose = b.propagate(&pose, &input);
             let d = t.decide(0, &b, &pose, &cov, &input);
+            let now = prob_within_radius(&position_block(&cov), 0.2);
             // The current step still holds the guarantee whenever the trigger has not fired before.
-            assert!(d.probability >= 0.75, "guarantee lost before the trigger: {}", d.probability);
+            assert!(now >= 0.75, "guarantee lost before the trigger: {now}");
             if d.request {
-                assert!(d.forecast_probability < 0.75);
+                assert!(d.forecast < 0.75);
                 break;
             }
         }
