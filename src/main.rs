@@ -150,7 +150,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
 /// Loads an experiment file, or a shipped experiment by name when no such file exists.
 fn load(file: &str, seed: Option<u64>, runs: Option<usize>, data: Option<PathBuf>) -> anyhow::Result<LoadedExperiment> {
     let path = Path::new(file);
-    let shipped = if path.exists() || file.contains(std::path::MAIN_SEPARATOR) { None } else { shipped::find(file) };
+    // A shipped name wins over a directory of that name (e.g. an output directory).
+    let shipped = if path.is_file() || file.contains(std::path::MAIN_SEPARATOR) { None } else { shipped::find(file) };
     let loaded = match shipped {
         Some((name, source)) => {
             let origin = Path::new("experiments").join(name);
@@ -162,6 +163,11 @@ fn load(file: &str, seed: Option<u64>, runs: Option<usize>, data: Option<PathBuf
                     .in_file(path),
             )
             .into());
+        }
+        None if path.is_dir() => {
+            return Err(
+                Error::from(InputError::msg("is a directory, not an experiment file (.ron)").in_file(path)).into()
+            );
         }
         None => LoadedExperiment::from_file(path).map_err(Error::from)?,
     };

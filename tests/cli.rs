@@ -335,6 +335,18 @@ fn nonexistent_experiment_file_is_rejected() {
 }
 
 #[test]
+fn a_directory_is_not_an_experiment_but_does_not_hide_a_shipped_name() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    std::fs::create_dir(tmp.path().join("quickstart")).expect("mkdir");
+    std::fs::create_dir(tmp.path().join("somewhere")).expect("mkdir");
+    assert_bad_input(tmp.path(), &["run", "somewhere"], &["somewhere", "is a directory"]);
+    // A directory named like a shipped experiment (an old output directory, say) does not
+    // shadow the shipped experiment.
+    let out = exec_ok(tmp.path(), &["check", "quickstart"]);
+    assert!(text(&out.stdout).contains("ok: experiments/quickstart.ron is valid"));
+}
+
+#[test]
 fn merge_of_a_directory_without_a_shard_file_is_rejected() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let empty = tmp.path().join("not_a_shard");
