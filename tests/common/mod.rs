@@ -47,3 +47,37 @@ pub fn variant_of(base: &str, from: &str, to: &str) -> (tempfile::TempDir, Strin
     std::fs::write(&path, src.replacen(from, to, 1)).expect("write fixture");
     (dir, path.to_string_lossy().into_owned())
 }
+
+/// The shipped experiment files (`experiments/*.ron`), sorted.
+pub fn shipped_files() -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(Path::new(ROOT).join("experiments"))
+        .expect("experiments/ exists")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".ron"))
+        .collect();
+    v.sort();
+    assert!(!v.is_empty(), "at least one shipped experiment");
+    v
+}
+
+/// The datasets root as the tests see it: `LOCUS_DATA` if set, else `../shared/datasets` next
+/// to the repository (where CI has it).
+pub fn data_root() -> std::path::PathBuf {
+    match std::env::var_os("LOCUS_DATA") {
+        Some(d) if !d.is_empty() => std::path::PathBuf::from(d),
+        _ => Path::new(ROOT).join("../shared/datasets"),
+    }
+}
+
+/// Why a shipped experiment with this RON source cannot run here (its `Ewap(...)` world is a
+/// dataset that is not present), or `None` when it can.
+pub fn missing_dataset(source: &str) -> Option<String> {
+    let at = source.find("Ewap(\"")? + "Ewap(\"".len();
+    let written = &source[at..at + source[at..].find('"')?];
+    let dir = match written.strip_prefix("$LOCUS_DATA") {
+        Some(rest) => data_root().join(rest.trim_start_matches('/')),
+        None => Path::new(ROOT).join("experiments").join(written),
+    };
+    (!dir.join("obsmat.txt").is_file())
+        .then(|| format!("needs the EWAP dataset, not at {} (set LOCUS_DATA to the datasets root)", dir.display()))
+}
