@@ -38,6 +38,9 @@ enum Command {
         /// Check the `--quick` variant.
         #[arg(long)]
         quick: bool,
+        /// The dataset directory, as for `run --data`.
+        #[arg(long, value_name = "DIR")]
+        data: Option<PathBuf>,
     },
     /// List the shipped experiments.
     List,
@@ -114,8 +117,12 @@ fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run(args) => run(args),
-        Command::Check { file, quick } => {
-            let loaded = load(&file, None, None, None)?;
+        Command::Check { file, quick, data } => {
+            let loaded = load(&file, None, None, data)?;
+            if let Some(d) = loaded.experiment.dataset() {
+                let dir = loaded.overrides.data.clone().unwrap_or_else(|| loaded.resolve_data(d));
+                println!("needs dataset {d}: looking in {}", dir.display());
+            }
             let prepared = Prepared::new(&loaded, quick).map_err(Error::from)?;
             print!("{}", batch::describe(&prepared));
             for line in batch::check_study(&prepared)? {
@@ -132,7 +139,15 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 let shown = origin.display().to_string();
                 match LoadedExperiment::from_str(source, &origin, Path::new("experiments")) {
                     Ok(l) => {
-                        println!("{shown:<width$} {:<12} {}", l.experiment.study.name(), l.experiment.description)
+                        let needs = match l.experiment.dataset() {
+                            Some(d) => format!(" [needs dataset {d}; --data DIR or LOCUS_DATA]"),
+                            None => String::new(),
+                        };
+                        println!(
+                            "{shown:<width$} {:<12} {}{needs}",
+                            l.experiment.study.name(),
+                            l.experiment.description
+                        )
                     }
                     Err(e) => println!("{shown:<width$} (invalid: {e})"),
                 }

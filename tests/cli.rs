@@ -627,6 +627,36 @@ fn list_shows_every_shipped_experiment() {
 }
 
 #[test]
+fn a_dataset_experiment_says_what_it_needs_and_how_to_point_at_it() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = exec_ok(tmp.path(), &["list"]);
+    let stdout = text(&out.stdout);
+    let line = stdout.lines().find(|l| l.starts_with("experiments/placement_ewap.ron")).expect("listed");
+    assert!(line.contains("needs dataset $LOCUS_DATA/ewap/seq_eth") && line.contains("--data"), "{line}");
+    let quick = stdout.lines().find(|l| l.starts_with("experiments/quickstart.ron")).expect("listed");
+    assert!(!quick.contains("needs dataset"), "{quick}");
+    // With the datasets root pointing nowhere, `check` and `run` name both ways to fix it.
+    let missing = tmp.path().join("no_datasets");
+    for cmd in ["check", "run"] {
+        let child = locus(tmp.path())
+            .args([cmd, "placement_ewap", "--quick"])
+            .env("LOCUS_DATA", &missing)
+            .spawn()
+            .expect("locus starts");
+        let out = finish(child, LIMIT);
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "locus {cmd}: {err}");
+        for want in ["world:", "--data", "LOCUS_DATA", s(&missing)] {
+            assert!(err.contains(want), "locus {cmd}: no {want:?} in {err}");
+        }
+        if cmd == "check" {
+            assert!(text(&out.stdout).contains("needs dataset $LOCUS_DATA/ewap/seq_eth"), "{}", text(&out.stdout));
+        }
+    }
+    assert!(!tmp.path().join("out").exists(), "a rejected run writes nothing");
+}
+
+#[test]
 fn check_prints_the_robots_of_the_quickstart() {
     let out = exec_ok(root(), &["check", "experiments/quickstart.ron"]);
     let stdout = text(&out.stdout);
@@ -649,24 +679,8 @@ fn shipped_name_runs_from_another_directory() {
 }
 
 // ---------------------------------------------------------------------------------------
-// 5. Every shipped experiment runs in quick mode.
+// 5. (Every shipped experiment runs in quick mode: tests/golden.rs, which also pins its outputs.)
 // ---------------------------------------------------------------------------------------
-
-#[test]
-fn every_shipped_experiment_runs_quick() {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    for f in shipped_files() {
-        let out = tmp.path().join(f.trim_end_matches(".ron"));
-        exec_ok(root(), &["run", &format!("experiments/{f}"), "--quick", "--out", s(&out)]);
-        let sm = summary(&out);
-        for k in ["experiment", "seed", "runs", "study", "metrics"] {
-            assert!(sm.get(k).is_some(), "experiments/{f}: summary.json has no {k:?}:\n{sm}");
-        }
-        assert!(sm["metrics"].is_object(), "experiments/{f}: metrics is an object");
-        assert!(sm["runs"].as_u64().is_some_and(|r| r >= 1), "experiments/{f}: runs");
-        read_csv(&out.join("runs.csv"));
-    }
-}
 
 // ---------------------------------------------------------------------------------------
 // 6. The quickstart's "done when": the UKF is consistent.

@@ -3,11 +3,11 @@
 //! shipped experiments show the thesis's results (each assertion states its tolerance).
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 mod common;
 
-use common::{ROOT, f, locus, run_ok, variant_of};
+use common::{f, locus, run_ok, variant_of};
 
 /// The solutions of configuration `name` (`camera`, `rgbd`, `no_rgbd`).
 fn solutions<'a>(sm: &'a Value, name: &str) -> &'a Vec<Value> {
@@ -87,9 +87,10 @@ fn a_malformed_dataset_names_the_line() {
     assert_rejected(&["run", "experiments/placement_ewap.ron", "--data", d], &["obsmat.txt:2:", "pos_x"]);
 }
 
-/// The shipped EWAP dataset, when this checkout sits next to `shared/` (as in CI).
+/// The EWAP dataset under the datasets root (`LOCUS_DATA`, else `../shared/datasets` next to
+/// the checkout, as in CI), when it is there.
 fn ewap_dir() -> Option<PathBuf> {
-    let d = Path::new(ROOT).join("../shared/datasets/ewap/seq_eth");
+    let d = common::data_root().join("ewap/seq_eth");
     d.join("obsmat.txt").exists().then_some(d)
 }
 
@@ -158,11 +159,11 @@ fn floor_greedy_between_bounds_and_better_than_random() {
 
 /// Thesis 4.4.2: on the EWAP ETH paths the held-out 72 meet xi (thesis 98.5 % with R = 4 m,
 /// 100 % with R = 8 m); with R = 8 m fewer landmarks are needed. Runs only where the dataset
-/// is (CI has it at ../shared).
+/// is (`LOCUS_DATA`; CI has it at ../shared/datasets).
 #[test]
 fn ewap_held_out_paths_meet_xi() {
     let Some(dir) = ewap_dir() else {
-        eprintln!("skipped: no EWAP dataset at ../shared/datasets/ewap/seq_eth");
+        eprintln!("skipped: no EWAP dataset under {} (set LOCUS_DATA)", common::data_root().display());
         return;
     };
     let d = dir.to_str().expect("utf-8");

@@ -64,7 +64,8 @@ pub enum WorldSource {
     /// A RON map file, relative to the experiment file.
     File(String),
     /// An EWAP pedestrian dataset directory (`obsmat.txt` + `map.xml`), relative to the
-    /// experiment file; its recorded paths are available to `Replay` drives.
+    /// experiment file or, written `$LOCUS_DATA/...`, to the datasets root (see
+    /// [`crate::data`]); its recorded paths are available to `Replay` drives.
     Ewap(String),
 }
 
@@ -644,6 +645,12 @@ impl LoadedExperiment {
         let path = Path::new(p);
         if path.is_absolute() { path.to_path_buf() } else { self.base_dir.join(path) }
     }
+
+    /// Resolves a dataset path: `$LOCUS_DATA/...` against the datasets root, anything else
+    /// as [`LoadedExperiment::resolve`].
+    pub fn resolve_data(&self, p: &str) -> PathBuf {
+        crate::data::expand(p).unwrap_or_else(|| self.resolve(p))
+    }
 }
 
 /// Names that become file names: letters, digits, `_` and `-` only, so they can neither
@@ -769,6 +776,14 @@ fn non_negative(field: &str, v: f64) -> Result<(), InputError> {
 }
 
 impl Experiment {
+    /// The dataset the world is read from (as written in the file), if any.
+    pub fn dataset(&self) -> Option<&str> {
+        match &self.world {
+            WorldSource::Ewap(dir) => Some(dir),
+            WorldSource::Builtin(_) | WorldSource::File(_) => None,
+        }
+    }
+
     /// Checks every value that does not need the world (that is done when the world is
     /// loaded: see [`crate::setup`]).
     pub fn validate(&self) -> Result<(), InputError> {

@@ -66,12 +66,9 @@ impl Prepared {
                 (World::from_file(&path).map_err(|e| InputError::field("world", error_chain(&e)))?, Vec::new())
             }
             WorldSource::Ewap(dir) => {
-                let path = loaded.resolve(dir);
+                let path = loaded.resolve_data(dir);
                 let ds = locus_worlds::ewap::load(&path).map_err(|e| {
-                    InputError::field(
-                        "world",
-                        format!("{e} (the EWAP dataset is not shipped with locus; see the README for where to get it)"),
-                    )
+                    InputError::field("world", format!("{e} ({})", crate::data::how_to_point_at("the EWAP dataset")))
                 })?;
                 (ds.world, ds.paths)
             }
