@@ -44,7 +44,7 @@ use rerun::blueprint::{
 use rerun::components::TextLogLevel;
 use rerun::{AsComponents, EntityPath, EntityPathPart, RecordingStream, RecordingStreamBuilder};
 
-use locus_engine::{RobotInfo, RobotSample, SimEvent, SimTime, Sink};
+use locus_engine::{EventKind, EventMask, Interests, RobotInfo, RobotSample, SimEvent, SimTime, Sink};
 use locus_robots::metrics;
 use locus_worlds::World;
 use nalgebra::{Matrix2, Matrix3};
@@ -477,14 +477,15 @@ impl RerunSink {
         Ok(())
     }
 
-    /// Logs one event (the place to add new [`SimEvent`] variants).
+    /// Logs one event (the place to add new [`EventKind`]s).
     fn log_event(rec: &RecordingStream, state: &mut RunState, t: SimTime, event: &SimEvent) -> Result<(), String> {
         let err = |e: rerun::RecordingStreamError| e.to_string();
         state.last_time = state.last_time.max(t);
         set_time(rec, t);
         let name = |i: usize| state.robot_name(i);
-        let note = match event {
-            SimEvent::Contact { robot, other_robot } => EventNote {
+        let robot = &event.robot;
+        let note = match &event.kind {
+            EventKind::Contact { other_robot } => EventNote {
                 robot: *robot,
                 level: TextLogLevel::WARN,
                 text: match other_robot {
@@ -493,19 +494,19 @@ impl RerunSink {
                 },
                 marker: Some(("contact", CONTACT_COLOR)),
             },
-            SimEvent::DriveFinished { robot } => EventNote {
+            EventKind::DriveFinished => EventNote {
                 robot: *robot,
                 level: TextLogLevel::INFO,
                 text: format!("{} reached the end of its path", name(*robot)),
                 marker: Some(("finished", FINISHED_COLOR)),
             },
-            SimEvent::RangingRequested { robot } => EventNote {
+            EventKind::RangingRequested => EventNote {
                 robot: *robot,
                 level: TextLogLevel::INFO,
                 text: format!("{} requests a UWB ranging round", name(*robot)),
                 marker: Some(("uwb", REQUEST_COLOR)),
             },
-            SimEvent::Ranging { robot, anchor_position, tag_position, range_m, .. } => {
+            EventKind::Ranging { anchor_position, tag_position, range_m, .. } => {
                 let Some(track) = state.robots.get_mut(*robot).and_then(Option::as_mut) else {
                     return Ok(());
                 };
@@ -521,13 +522,13 @@ impl RerunSink {
                 });
                 return track.log_links(rec);
             }
-            SimEvent::LandmarkDetected { robot, landmark, .. } => EventNote {
+            EventKind::LandmarkDetected { landmark, .. } => EventNote {
                 robot: *robot,
                 level: TextLogLevel::INFO,
                 text: format!("{} detected landmark {landmark}", name(*robot)),
                 marker: Some(("landmark", REQUEST_COLOR)),
             },
-            SimEvent::RangingDone { robot, requested, asked, ranges, .. } => {
+            EventKind::RangingDone { requested, asked, ranges, .. } => {
                 let Some(track) = state.robots.get(*robot).and_then(Option::as_ref) else {
                     return Ok(());
                 };
@@ -547,6 +548,8 @@ impl RerunSink {
                     marker: None,
                 }
             }
+            // Kinds added by new processes show up here once they have a presentation.
+            _ => return Ok(()),
         };
         rec.log("events", &TextLog::new(note.text).with_level(note.level)).map_err(err)?;
         let Some((label, color)) = note.marker else {
@@ -583,8 +586,8 @@ impl Drop for RerunSink {
 }
 
 impl Sink for RerunSink {
-    fn wants_planned_paths(&self) -> bool {
-        true
+    fn interests(&self) -> Interests {
+        Interests { planned_paths: true, events: EventMask::ALL }
     }
 
     fn overlay(&mut self, run: usize, layer: &str, points: &[[f64; 2]], paths: &[Vec<[f64; 2]>]) {
@@ -1149,36 +1152,40 @@ mod tests {
                     sink.sample(t, &sample);
                 }
                 if k == 5 {
-                    sink.event(t, &SimEvent::Contact { robot: 0, other_robot: Some(1) });
+                    sink.event(t, &SimEvent { robot: 0, kind: EventKind::Contact { other_robot: Some(1) } });
                 }
                 if k == 3 || k == 10 {
-                    sink.event(t, &SimEvent::RangingRequested { robot: 0 });
+                    sink.event(t, &SimEvent { robot: 0, kind: EventKind::RangingRequested });
                     let tag = [1.0 + 0.05 * k as f64, 1.0];
                     let ranges: &[Option<f64>] = if k == 3 { &[Some(2.0), None] } else { &[None] };
                     for (a, range_m) in ranges.iter().enumerate() {
                         let te = SimTime(t.as_nanos() + 1_000_000 * (a as u64 + 1));
                         let anchor_position = world.anchors()[a].position;
-                        let ranging = SimEvent::Ranging {
+                        let ranging = SimEvent {
                             robot: 0,
-                            anchor: a,
-                            anchor_position,
-                            tag_position: tag,
-                            range_m: *range_m,
+                            kind: EventKind::Ranging {
+                                anchor: a,
+                                anchor_position,
+                                tag_position: tag,
+                                range_m: *range_m,
+                            },
                         };
                         sink.event(te, &ranging);
                     }
-                    let done = SimEvent::RangingDone {
+                    let done = SimEvent {
                         robot: 0,
-                        requested: t,
-                        asked: ranges.len(),
-                        ranges: ranges.iter().flatten().count(),
-                        truth: Pose::new(tag[0], tag[1], 0.0),
-                        before: Vec::new(),
+                        kind: EventKind::RangingDone {
+                            requested: t,
+                            asked: ranges.len(),
+                            ranges: ranges.iter().flatten().count(),
+                            truth: Pose::new(tag[0], tag[1], 0.0),
+                            before: Vec::new(),
+                        },
                     };
                     sink.event(SimTime(t.as_nanos() + 3_000_000), &done);
                 }
             }
-            sink.event(SimTime(2_000_000_000), &SimEvent::DriveFinished { robot: 1 });
+            sink.event(SimTime(2_000_000_000), &SimEvent { robot: 1, kind: EventKind::DriveFinished });
             sink.end_run(run, SimTime(2_000_000_000));
         }
     }

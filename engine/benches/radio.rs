@@ -16,7 +16,7 @@ use std::hint::black_box;
 use std::sync::Arc;
 
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
-use locus_engine::radio::{Device, Frame, Medium};
+use locus_engine::process::uwb::{Device, Frame, Medium};
 use locus_engine::{Access, NullSink, RadioConfig, RobotConfig, SimTime, Simulation, TagConfig};
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::{Body, Drive, Pose, TriggerSpec, Unicycle};
@@ -77,7 +77,7 @@ fn fleet(trigger: TriggerSpec) -> Simulation {
         r.estimators = vec![EstimatorSpec::ukf_default()];
         r.odometry_period_ns = 20_000_000;
         r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.0025));
-        r.tag = Some(TagConfig { trigger });
+        r.sensors.tag = Some(TagConfig { trigger });
         b = b.robot(r);
     }
     let mut sim = b.build().expect("the bench fleet is valid");

@@ -20,7 +20,7 @@ pub struct RobotInfo {
     /// Collision radius of the body in metres.
     pub radius_m: f64,
     /// The path its drive intends to follow (world frame, metres); empty unless the sink
-    /// asked for it with [`Sink::wants_planned_paths`].
+    /// asked for it in [`Sink::interests`].
     pub planned_path: Vec<[f64; 2]>,
     /// Labels of its estimators, in the order their estimates are reported.
     pub estimators: Vec<String>,
@@ -50,30 +50,34 @@ pub struct RobotSample<'a> {
     pub command_omega_radps: f64,
 }
 
-/// Something that happened at an instant, reported as it happens.
+/// Something that happened to one robot at an instant, reported as it happens.
+///
+/// New processes add [`EventKind`]s (it is `#[non_exhaustive]`), so a consumer matches the
+/// kinds it knows and ignores the rest; which kinds it is sent at all is its
+/// [`Sink::interests`].
 #[derive(Clone, Debug, PartialEq)]
-pub enum SimEvent {
-    /// A robot's body touched a wall, an obstacle or another robot.
+pub struct SimEvent {
+    /// The robot (index in the simulation).
+    pub robot: usize,
+    /// What happened.
+    pub kind: EventKind,
+}
+
+/// What happened, per [`SimEvent`].
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum EventKind {
+    /// The robot's body touched a wall, an obstacle or another robot.
     Contact {
-        /// The robot.
-        robot: usize,
         /// The other robot, or `None` for static geometry.
         other_robot: Option<usize>,
     },
-    /// A robot's drive reached the end of its path.
-    DriveFinished {
-        /// The robot.
-        robot: usize,
-    },
-    /// A robot's trigger asked for a UWB ranging round.
-    RangingRequested {
-        /// The robot.
-        robot: usize,
-    },
+    /// The robot's drive reached the end of its path.
+    DriveFinished,
+    /// The robot's trigger asked for a UWB ranging round.
+    RangingRequested,
     /// One two-way ranging exchange of a round ended.
     Ranging {
-        /// The robot.
-        robot: usize,
         /// Anchor index (in the world's anchor order).
         anchor: usize,
         /// Anchor position, m.
@@ -84,10 +88,8 @@ pub enum SimEvent {
         /// anchor, channel access failure).
         range_m: Option<f64>,
     },
-    /// A landmark in a robot's camera view was detected and its pose fix fused.
+    /// A landmark in the robot's camera view was detected and its pose fix fused.
     LandmarkDetected {
-        /// The robot.
-        robot: usize,
         /// Landmark index (in the deployment's order).
         landmark: u32,
         /// Ground truth at the detection.
@@ -97,8 +99,6 @@ pub enum SimEvent {
     },
     /// A ranging round ended; when it delivered ranges they were fused right after.
     RangingDone {
-        /// The robot.
-        robot: usize,
         /// When its trigger asked for it.
         requested: SimTime,
         /// Anchors asked.
@@ -113,20 +113,99 @@ pub enum SimEvent {
     },
 }
 
+impl EventKind {
+    /// The mask bit of this kind (see [`EventMask`]).
+    pub fn mask(&self) -> EventMask {
+        match self {
+            EventKind::Contact { .. } => EventMask::CONTACT,
+            EventKind::DriveFinished => EventMask::DRIVE_FINISHED,
+            EventKind::RangingRequested => EventMask::RANGING_REQUESTED,
+            EventKind::Ranging { .. } => EventMask::RANGING,
+            EventKind::LandmarkDetected { .. } => EventMask::LANDMARK_DETECTED,
+            EventKind::RangingDone { .. } => EventMask::RANGING_DONE,
+        }
+    }
+}
+
+/// A set of [`EventKind`]s, one bit each.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct EventMask(u32);
+
+impl EventMask {
+    /// No event.
+    pub const NONE: Self = Self(0);
+    /// Every kind, including those added later.
+    pub const ALL: Self = Self(u32::MAX);
+    /// [`EventKind::Contact`].
+    pub const CONTACT: Self = Self(1 << 0);
+    /// [`EventKind::DriveFinished`].
+    pub const DRIVE_FINISHED: Self = Self(1 << 1);
+    /// [`EventKind::RangingRequested`].
+    pub const RANGING_REQUESTED: Self = Self(1 << 2);
+    /// [`EventKind::Ranging`].
+    pub const RANGING: Self = Self(1 << 3);
+    /// [`EventKind::LandmarkDetected`].
+    pub const LANDMARK_DETECTED: Self = Self(1 << 4);
+    /// [`EventKind::RangingDone`].
+    pub const RANGING_DONE: Self = Self(1 << 5);
+
+    /// Both sets.
+    pub const fn union(self, other: Self) -> Self {
+        Self(self.0 | other.0)
+    }
+    /// Whether every kind of `other` is in this set.
+    pub const fn contains(self, other: Self) -> bool {
+        self.0 & other.0 == other.0
+    }
+}
+
+/// What a sink wants the engine to compute and send. Whatever no sink wants is not built:
+/// planned paths take ~110 MB at 10 000 robots, and the estimator snapshots of
+/// [`EventKind::LandmarkDetected`] and [`EventKind::RangingDone`] cost a copy per fusion.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Interests {
+    /// Fill [`RobotInfo::planned_path`] for `begin_run`.
+    pub planned_paths: bool,
+    /// The event kinds to send to [`Sink::event`].
+    pub events: EventMask,
+}
+
+impl Interests {
+    /// Nothing at all.
+    pub const NONE: Self = Self { planned_paths: false, events: EventMask::NONE };
+    /// Every event, no planned paths (the default of [`Sink::interests`]).
+    pub const EVENTS: Self = Self { planned_paths: false, events: EventMask::ALL };
+
+    /// What either wants.
+    pub const fn union(self, other: Self) -> Self {
+        Self { planned_paths: self.planned_paths || other.planned_paths, events: self.events.union(other.events) }
+    }
+    /// Whether events of `kind` are wanted.
+    pub const fn wants(self, kind: EventMask) -> bool {
+        self.events.contains(kind)
+    }
+}
+
+impl Default for Interests {
+    fn default() -> Self {
+        Self::EVENTS
+    }
+}
+
 /// Receives telemetry from a running simulation.
 ///
 /// All methods have empty defaults so a sink implements only what it needs.
 pub trait Sink {
-    /// Whether [`RobotInfo::planned_path`] should be filled for `begin_run`. Paths are built
-    /// only on request: at 10 000 robots they take ~110 MB.
-    fn wants_planned_paths(&self) -> bool {
-        false
+    /// What this sink wants computed and sent; asked once when a run begins. Default: every
+    /// event, no planned paths.
+    fn interests(&self) -> Interests {
+        Interests::EVENTS
     }
     /// Called once before the first event of a run.
     fn begin_run(&mut self, _run: usize, _world: &World, _robots: &[RobotInfo]) {}
     /// Called at every log sample instant, once per robot.
     fn sample(&mut self, _t: SimTime, _sample: &RobotSample<'_>) {}
-    /// Called when an event happens.
+    /// Called when an event of a kind in [`Sink::interests`] happens.
     fn event(&mut self, _t: SimTime, _event: &SimEvent) {}
     /// Called once after the last event of a run.
     fn end_run(&mut self, _run: usize, _t: SimTime) {}
@@ -139,23 +218,31 @@ pub trait Sink {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct NullSink;
 
-impl Sink for NullSink {}
+impl Sink for NullSink {
+    fn interests(&self) -> Interests {
+        Interests::NONE
+    }
+}
 
-/// Forwards every call to each of several sinks, in order.
+/// Forwards every call to each of several sinks, in order (events only to the sinks that
+/// want their kind).
 pub struct Tee<'a> {
     sinks: Vec<&'a mut dyn Sink>,
+    /// Each sink's interests, asked once (as the engine does).
+    interests: Vec<Interests>,
 }
 
 impl<'a> Tee<'a> {
     /// A sink fanning out to `sinks`.
     pub fn new(sinks: Vec<&'a mut dyn Sink>) -> Self {
-        Self { sinks }
+        let interests = sinks.iter().map(|s| s.interests()).collect();
+        Self { sinks, interests }
     }
 }
 
 impl Sink for Tee<'_> {
-    fn wants_planned_paths(&self) -> bool {
-        self.sinks.iter().any(|s| s.wants_planned_paths())
+    fn interests(&self) -> Interests {
+        self.interests.iter().fold(Interests::NONE, |acc, i| acc.union(*i))
     }
     fn begin_run(&mut self, run: usize, world: &World, robots: &[RobotInfo]) {
         for s in &mut self.sinks {
@@ -168,8 +255,12 @@ impl Sink for Tee<'_> {
         }
     }
     fn event(&mut self, t: SimTime, event: &SimEvent) {
-        for s in &mut self.sinks {
-            s.event(t, event);
+        // Each sink gets only the kinds it asked for.
+        let kind = event.kind.mask();
+        for (s, i) in self.sinks.iter_mut().zip(&self.interests) {
+            if i.wants(kind) {
+                s.event(t, event);
+            }
         }
     }
     fn end_run(&mut self, run: usize, t: SimTime) {

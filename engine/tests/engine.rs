@@ -1,7 +1,7 @@
 //! Engine integration tests: physics really stops robots, ground truth follows the commanded
 //! unicycle exactly, runs are reproducible, and thread counts do not change results.
 
-use locus_engine::{NullSink, RobotConfig, RobotSample, SimConfig, SimEvent, SimTime, Simulation, Sink};
+use locus_engine::{EventKind, NullSink, RobotConfig, RobotSample, SimConfig, SimEvent, SimTime, Simulation, Sink};
 use locus_robots::{Body, Drive, EstimatorSpec, Pose, Unicycle};
 use locus_worlds::World;
 use locus_worlds::map::{Bounds, Wall, WorldMap};
@@ -52,8 +52,7 @@ fn robot(name: &str, start: Pose, drive: Drive, k: f64) -> RobotConfig {
         odometry_period_ns: 10_000_000,
         control_period_ns: 10_000_000,
         noise_entity: None,
-        tag: None,
-        camera: None,
+        sensors: Default::default(),
     }
 }
 
@@ -84,7 +83,7 @@ impl Sink for Record {
         self.samples.push((t, s.robot, s.true_pose, est));
     }
     fn event(&mut self, t: SimTime, e: &SimEvent) {
-        if let SimEvent::Contact { robot, other_robot } = e {
+        if let SimEvent { robot, kind: EventKind::Contact { other_robot } } = e {
             self.contacts.push((t, *robot, *other_robot));
         }
     }

@@ -7,8 +7,8 @@
 //! are fixed, so a pass is reproducible and only a change of behaviour can make it fail.
 
 use locus_engine::{
-    Access, EngineError, RadioConfig, RadioReport, RobotConfig, SimEvent, SimTime, Simulation, Sink, TagConfig,
-    TagStats,
+    Access, EngineError, EventKind, RadioConfig, RadioReport, RobotConfig, SimEvent, SimTime, Simulation, Sink,
+    TagConfig, TagStats,
 };
 use locus_robots::metrics::{position_block, prob_within_radius};
 use locus_robots::{Body, Drive, EstimatorSpec, Pose, TriggerSpec, Unicycle};
@@ -81,7 +81,7 @@ fn robot(name: &str, start: Pose, drive: Drive, trigger: Option<TriggerSpec>) ->
     r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, 1e-4));
     r.odometry_period_ns = ODOMETRY_PERIOD_NS;
     r.control_period_ns = 10_000_000;
-    r.tag = trigger.map(|trigger| TagConfig { trigger });
+    r.sensors.tag = trigger.map(|trigger| TagConfig { trigger });
     r
 }
 
@@ -176,11 +176,11 @@ fn thesis_straight_run_ranges_every_anchor_and_accounts_time_and_energy() {
     // covers the stop within one 10 ms control tick at 0.5 m/s).
     let end = sim.true_pose(0);
     assert!((end.x_m - 1.5).abs() < 0.01 && (end.y_m + 1.8).abs() < 0.01, "the drive stopped at {end:?}");
-    assert_eq!(ev.count(|e| matches!(e, SimEvent::Contact { .. })), 0, "the run never touches a wall");
+    assert_eq!(ev.count(|e| matches!(e.kind, EventKind::Contact { .. })), 0, "the run never touches a wall");
     let done: Vec<_> =
         ev.0.iter()
             .filter_map(|(_, e)| {
-                if let SimEvent::RangingDone { asked, ranges, before, .. } = e {
+                if let EventKind::RangingDone { asked, ranges, before, .. } = &e.kind {
                     Some((*asked, *ranges, before.len()))
                 } else {
                     None
@@ -190,13 +190,13 @@ fn thesis_straight_run_ranges_every_anchor_and_accounts_time_and_energy() {
     // With the 10 cm / 0.05 rad prior the guarantee is lost twice during the 12 s of motion (at
     // ~3.7 s and ~10 s, the same in every seed tried: the covariance does not depend on the noise).
     assert_eq!(done.len(), 2, "the guarantee trigger fired {} times", done.len());
-    assert_eq!(ev.count(|e| matches!(e, SimEvent::RangingRequested { .. })) as u64, s.rounds);
+    assert_eq!(ev.count(|e| matches!(e.kind, EventKind::RangingRequested { .. })) as u64, s.rounds);
     assert_eq!(done.len() as u64, s.rounds, "every round finished (a round lasts ~25 ms at most)");
     assert!(done.iter().all(|&d| d == (5, 5, 1)), "every round asks and hears all 5 anchors: {done:?}");
     assert_eq!(s.rounds_with_ranges, s.rounds);
     assert_eq!((s.exchanges, s.ranges), (5 * s.rounds, 5 * s.rounds));
     assert_eq!((s.frames_collided, s.frames_out_of_range, s.anchor_busy, s.access_failures), (0, 0, 0, 0));
-    assert_eq!(ev.count(|e| matches!(e, SimEvent::Ranging { range_m: Some(_), .. })) as u64, s.ranges);
+    assert_eq!(ev.count(|e| matches!(e.kind, EventKind::Ranging { range_m: Some(_), .. })) as u64, s.ranges);
     // SS-TWR: the tag sends polls only, the anchors one response each.
     assert_eq!(s.frames_sent, s.exchanges);
     assert_eq!(report.frames, 2 * s.exchanges);
@@ -251,8 +251,8 @@ fn uwb_keeps_the_final_error_far_below_odometry_only() {
 fn guarantee_run(world: &Arc<World>, cfg: &RadioConfig, seed: u64) -> Vec<(bool, f64)> {
     let (_, ev) = run(world.clone(), vec![thesis_straight(Some(GUARANTEE))], Some(cfg.clone()), seed, 15.0, 1);
     ev.0.iter()
-        .filter_map(|(_, e)| match e {
-            SimEvent::RangingDone { truth, before, .. } if !before.is_empty() => {
+        .filter_map(|(_, e)| match &e.kind {
+            EventKind::RangingDone { truth, before, .. } if !before.is_empty() => {
                 let b = &before[0];
                 let err = (b.pose.x_m - truth.x_m).hypot(b.pose.y_m - truth.y_m);
                 Some((err < LAMBDA_M, prob_within_radius(&position_block(&b.covariance), LAMBDA_M)))
@@ -297,7 +297,7 @@ fn periodic_trigger_requests_at_its_rate() {
     let trigger = TriggerSpec::Periodic { f_hz: 3.0 };
     let (sim, ev) = run(world.clone(), vec![thesis_straight(Some(trigger))], Some(cfg), 1, 15.0, 1);
     let times: Vec<u64> =
-        ev.0.iter().filter(|(_, e)| matches!(e, SimEvent::RangingRequested { .. })).map(|(t, _)| t.0).collect();
+        ev.0.iter().filter(|(_, e)| matches!(e.kind, EventKind::RangingRequested { .. })).map(|(t, _)| t.0).collect();
     let requested = times.len();
     // Due every P = 333.333 ms from (1 + phi) P, phi in [0, 1) a per-robot schedule phase; each
     // due time <= 15 s is served by the first 50 Hz encoder sample at or after it. A round takes
@@ -312,7 +312,7 @@ fn periodic_trigger_requests_at_its_rate() {
     let report = sim.radio_report().expect("a radio system");
     assert_eq!(tag(&report, 0).rounds as usize, requested);
     // A round requested within 25 ms of the end may not finish.
-    let done = ev.count(|e| matches!(e, SimEvent::RangingDone { ranges: 5, .. }));
+    let done = ev.count(|e| matches!(e.kind, EventKind::RangingDone { ranges: 5, .. }));
     assert!(
         done == requested || (done + 1 == requested && *times.last().unwrap() > 14_975_000_000),
         "{done} of {requested} rounds done"
@@ -399,7 +399,7 @@ fn many_tags_collide_under_aloha_less_under_csma_never_under_tdma() {
     assert!(assessments > total(&csma, |s| s.frames_sent), "some channels were busy: {assessments} assessments");
     assert!(total(&csma, |s| s.access_failures) > 0, "at this load some exchanges give up");
     // Telemetry agrees with the statistics.
-    let ranging = |ev: &Events| ev.count(|e| matches!(e, SimEvent::Ranging { .. })) as u64;
+    let ranging = |ev: &Events| ev.count(|e| matches!(e.kind, EventKind::Ranging { .. })) as u64;
     // Each exchange reports one Ranging event when it is over; an exchange's outcome can be counted
     // earlier (a lost poll at its end, the exchange at the response timeout), so up to one per tag
     // may be counted but not yet reported at the end.
@@ -416,7 +416,7 @@ fn many_tags_collide_under_aloha_less_under_csma_never_under_tdma() {
 fn range_errors(ev: &Events, anchors: usize) -> Vec<(f64, usize)> {
     let mut acc = vec![(0.0, 0usize); anchors];
     for (_, e) in &ev.0 {
-        if let SimEvent::Ranging { anchor, anchor_position, tag_position, range_m: Some(r), .. } = e {
+        if let EventKind::Ranging { anchor, anchor_position, tag_position, range_m: Some(r), .. } = &e.kind {
             let truth = (anchor_position[0] - tag_position[0]).hypot(anchor_position[1] - tag_position[1]);
             acc[*anchor].0 += r - truth;
             acc[*anchor].1 += 1;
@@ -527,7 +527,7 @@ fn a_wall_between_anchor_and_tag_biases_the_range_by_the_nlos_bias() {
     let (_, ev) = run(world.clone(), vec![r], Some(cfg), 4, 20.0, 1);
     // The geometry is what the test claims: only anchor 0 is hidden, for every exchange.
     for (_, e) in &ev.0 {
-        if let SimEvent::Ranging { anchor, anchor_position, tag_position, .. } = e {
+        if let EventKind::Ranging { anchor, anchor_position, tag_position, .. } = &e.kind {
             assert_eq!(world.line_of_sight(*anchor_position, *tag_position), *anchor != 0, "anchor {anchor}");
         }
     }
@@ -734,9 +734,16 @@ fn tags_that_collide_once_do_not_collide_in_lockstep_forever() {
         for seed in 0..30 {
             let (ev, report) = twins(seed, access.clone());
             for robot in 0..2 {
-                let requested = ev.0.iter().find(|(_, e)| *e == SimEvent::RangingRequested { robot }).map(|(t, _)| t.0);
+                let requested =
+                    ev.0.iter()
+                        .find(|(_, e)| *e == SimEvent { robot, kind: EventKind::RangingRequested })
+                        .map(|(t, _)| t.0);
                 let fixed = ev.0.iter().find_map(|(t, e)| match e {
-                    SimEvent::RangingDone { robot: r, ranges, .. } if *r == robot && *ranges > 0 => Some(t.0),
+                    SimEvent { robot: r, kind: EventKind::RangingDone { ranges, .. } }
+                        if *r == robot && *ranges > 0 =>
+                    {
+                        Some(t.0)
+                    }
                     _ => None,
                 });
                 let (Some(requested), Some(fixed)) = (requested, fixed) else {
@@ -766,7 +773,7 @@ fn retry_backoff_after_empty_rounds_relieves_a_saturated_channel() {
     let fleet: Vec<RobotConfig> = circling_fleet()
         .into_iter()
         .map(|mut r| {
-            r.tag = Some(TagConfig { trigger: greedy });
+            r.sensors.tag = Some(TagConfig { trigger: greedy });
             r
         })
         .collect();

@@ -121,8 +121,7 @@ impl Prepared {
                 odometry_period_ns: secs_to_ns(&f("odometry_rate_hz"), 1.0 / odometry_hz)?,
                 control_period_ns: secs_to_ns(&f("control_rate_hz"), 1.0 / r.control_rate_hz)?,
                 noise_entity: None,
-                tag: None,
-                camera: None,
+                sensors: Default::default(),
             });
         }
         for (i, a) in robots.iter().enumerate() {

@@ -7,7 +7,7 @@
 
 use crate::error::Result;
 use crate::output::{self, Csv, fmt_f64, tum_line};
-use locus_engine::{RobotInfo, RobotSample, SimEvent, SimTime, Sink};
+use locus_engine::{EventKind, EventMask, Interests, RobotInfo, RobotSample, SimEvent, SimTime, Sink};
 use locus_worlds::World;
 use std::path::Path;
 
@@ -66,6 +66,17 @@ impl TraceSink {
 }
 
 impl Sink for TraceSink {
+    fn interests(&self) -> Interests {
+        // Events go into the CSV traces only; single exchanges are summarised per round.
+        let events = if self.csv {
+            [EventMask::CONTACT, EventMask::DRIVE_FINISHED, EventMask::RANGING_REQUESTED, EventMask::RANGING_DONE]
+                .into_iter()
+                .fold(EventMask::LANDMARK_DETECTED, EventMask::union)
+        } else {
+            EventMask::NONE
+        };
+        Interests { planned_paths: false, events }
+    }
     fn begin_run(&mut self, _run: usize, _world: &World, robots: &[RobotInfo]) {
         if !self.active() {
             return;
@@ -142,38 +153,24 @@ impl Sink for TraceSink {
             return;
         }
         let ts = fmt_f64(t.as_secs_f64());
-        match event {
-            SimEvent::Contact { robot, other_robot } => {
+        let entry = match &event.kind {
+            EventKind::Contact { other_robot } => {
                 let with = match other_robot {
                     Some(o) => self.robots.get(*o).map(|r| r.name.clone()).unwrap_or_default(),
                     None => "static".into(),
                 };
-                if let Some(v) = self.pending_events.get_mut(*robot) {
-                    v.push(format!("contact:{with}@{ts}"));
-                }
+                format!("contact:{with}@{ts}")
             }
-            SimEvent::DriveFinished { robot } => {
-                if let Some(v) = self.pending_events.get_mut(*robot) {
-                    v.push(format!("drive_finished@{ts}"));
-                }
-            }
-            SimEvent::RangingRequested { robot } => {
-                if let Some(v) = self.pending_events.get_mut(*robot) {
-                    v.push(format!("uwb_request@{ts}"));
-                }
-            }
-            SimEvent::RangingDone { robot, asked, ranges, .. } => {
-                if let Some(v) = self.pending_events.get_mut(*robot) {
-                    v.push(format!("uwb_fused:{ranges}/{asked}@{ts}"));
-                }
-            }
-            SimEvent::LandmarkDetected { robot, landmark, .. } => {
-                if let Some(v) = self.pending_events.get_mut(*robot) {
-                    v.push(format!("landmark:{landmark}@{ts}"));
-                }
-            }
-            // Single exchanges are summarised by the round's `uwb_fused` entry.
-            SimEvent::Ranging { .. } => {}
+            EventKind::DriveFinished => format!("drive_finished@{ts}"),
+            EventKind::RangingRequested => format!("uwb_request@{ts}"),
+            EventKind::RangingDone { asked, ranges, .. } => format!("uwb_fused:{ranges}/{asked}@{ts}"),
+            EventKind::LandmarkDetected { landmark, .. } => format!("landmark:{landmark}@{ts}"),
+            // Single exchanges are summarised by the round's `uwb_fused` entry; kinds added
+            // later are not traced until they have a column format.
+            _ => return,
+        };
+        if let Some(v) = self.pending_events.get_mut(event.robot) {
+            v.push(entry);
         }
     }
 }

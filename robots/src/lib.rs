@@ -14,7 +14,7 @@ pub mod metrics;
 mod params;
 pub mod triggers;
 
-pub use drives::{Command, Drive, DriveError, DriveSpec, SpeedLimits};
+pub use drives::{Command, ControlInput, Drive, DriveError, DriveSpec, SpeedLimits};
 pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
 pub use kinematics::{Body, FriWalk, OdometryInput, Unicycle};
 pub use locus_worlds::{Pose, wrap_angle};

@@ -14,7 +14,10 @@ use crate::plot;
 use crate::schema::{PathSet, PlacementParams};
 use crate::setup::Prepared;
 use crate::studies::{Report, Study};
-use locus_engine::{CameraConfig, RobotConfig, SimConfig, SimEvent, SimTime, Simulation, Sink, Tee};
+use locus_engine::{
+    CameraConfig, EventKind, EventMask, Interests, RobotConfig, Sensors, SimConfig, SimEvent, SimTime, Simulation,
+    Sink, Tee,
+};
 use locus_robots::drives::Drive;
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::kinematics::Body;
@@ -374,12 +377,14 @@ impl Placement {
             odometry_period_ns: period_ns.max(1),
             control_period_ns: 10_000_000,
             noise_entity: Some(k as u64),
-            tag: None,
-            camera: Some(CameraConfig {
-                aruco: self.params.camera.clone(),
-                landmarks: self.landmarks.clone(),
-                rgbd: if use_rgbd { self.params.rgbd.clone() } else { None },
-            }),
+            sensors: Sensors {
+                camera: Some(CameraConfig {
+                    aruco: self.params.camera.clone(),
+                    landmarks: self.landmarks.clone(),
+                    rgbd: if use_rgbd { self.params.rgbd.clone() } else { None },
+                }),
+                ..Sensors::default()
+            },
         };
         let duration_ns = ((path.duration_s() + 1.0) * 1e9) as u64;
         let cfg = SimConfig {
@@ -419,8 +424,11 @@ impl Sink for Collector {
             tr.max_error_m = tr.max_error_m.max(err);
         }
     }
+    fn interests(&self) -> Interests {
+        Interests { planned_paths: false, events: EventMask::LANDMARK_DETECTED }
+    }
     fn event(&mut self, t: SimTime, event: &SimEvent) {
-        if let SimEvent::LandmarkDetected { truth, before, .. } = event {
+        if let EventKind::LandmarkDetected { truth, before, .. } = &event.kind {
             let new_sighting =
                 self.last_fix.is_none_or(|l| t.as_nanos() - l.as_nanos() > self.frame_ns + self.frame_ns / 2);
             self.last_fix = Some(t);

@@ -20,7 +20,8 @@ use crate::plot;
 use crate::schema::{PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 use crate::setup::{Prepared, radio_config_with};
 use locus_engine::{
-    RadioConfig, RobotConfig, RobotInfo, RobotSample, SimConfig, SimEvent, SimTime, Simulation, Sink, TagConfig,
+    EventKind, EventMask, Interests, RadioConfig, RobotConfig, RobotInfo, RobotSample, Sensors, SimConfig, SimEvent,
+    SimTime, Simulation, Sink, TagConfig,
 };
 use locus_robots::TriggerSpec;
 use locus_robots::drives::DriveSpec;
@@ -120,11 +121,15 @@ impl Sink for Collector {
         let bin = if e.is_finite() { ((e / BIN_M) as usize).min(BINS - 1) } else { BINS - 1 };
         self.hist[bin] += 1;
     }
+    fn interests(&self) -> Interests {
+        Interests { planned_paths: false, events: EventMask::RANGING_REQUESTED.union(EventMask::RANGING_DONE) }
+    }
     fn event(&mut self, t: SimTime, event: &SimEvent) {
-        match event {
-            SimEvent::RangingRequested { robot } => self.robots[*robot].requests_s.push(t.as_secs_f64()),
-            SimEvent::RangingDone { robot, truth, before, .. } if !before.is_empty() => {
-                self.robots[*robot].worst_m.push(locus_robots::metrics::position_error_m(&before[0].pose, truth));
+        let robot = event.robot;
+        match &event.kind {
+            EventKind::RangingRequested => self.robots[robot].requests_s.push(t.as_secs_f64()),
+            EventKind::RangingDone { truth, before, .. } if !before.is_empty() => {
+                self.robots[robot].worst_m.push(locus_robots::metrics::position_error_m(&before[0].pose, truth));
             }
             _ => {}
         }
@@ -146,25 +151,16 @@ impl Sink for Shifted<'_, '_> {
         let shifted = RobotSample { robot: s.robot + self.offset, ..s.clone() };
         self.inner.sample(t, &shifted);
     }
+    fn interests(&self) -> Interests {
+        self.inner.interests()
+    }
     fn event(&mut self, t: SimTime, event: &SimEvent) {
         let o = self.offset;
-        let e = match event.clone() {
-            SimEvent::Contact { robot, other_robot } => {
-                SimEvent::Contact { robot: robot + o, other_robot: other_robot.map(|r| r + o) }
-            }
-            SimEvent::DriveFinished { robot } => SimEvent::DriveFinished { robot: robot + o },
-            SimEvent::RangingRequested { robot } => SimEvent::RangingRequested { robot: robot + o },
-            SimEvent::Ranging { robot, anchor, anchor_position, tag_position, range_m } => {
-                SimEvent::Ranging { robot: robot + o, anchor, anchor_position, tag_position, range_m }
-            }
-            SimEvent::RangingDone { robot, requested, asked, ranges, truth, before } => {
-                SimEvent::RangingDone { robot: robot + o, requested, asked, ranges, truth, before }
-            }
-            SimEvent::LandmarkDetected { robot, landmark, truth, before } => {
-                SimEvent::LandmarkDetected { robot: robot + o, landmark, truth, before }
-            }
+        let kind = match event.kind.clone() {
+            EventKind::Contact { other_robot } => EventKind::Contact { other_robot: other_robot.map(|r| r + o) },
+            kind => kind,
         };
-        self.inner.event(t, &e);
+        self.inner.event(t, &SimEvent { robot: event.robot + o, kind });
     }
 }
 
@@ -388,7 +384,7 @@ impl Tracking {
             .iter()
             .map(|r| RobotConfig {
                 name: format!("{prefix}_{}", r.name),
-                tag: Some(TagConfig { trigger: cell.trigger }),
+                sensors: Sensors { tag: Some(TagConfig { trigger: cell.trigger }), ..r.sensors.clone() },
                 ..r.clone()
             })
             .collect();
@@ -550,7 +546,7 @@ impl Study for Tracking {
             let sim = self.simulation(prepared, c, run, threads)?;
             offsets[c] = infos.len();
             for (i, info) in sim.robot_infos().iter().enumerate() {
-                let planned_path = if extra.wants_planned_paths() { sim.planned_path(i) } else { Vec::new() };
+                let planned_path = if extra.interests().planned_paths { sim.planned_path(i) } else { Vec::new() };
                 infos.push(RobotInfo { index: offsets[c] + i, planned_path, ..info.clone() });
             }
         }

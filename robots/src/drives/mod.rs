@@ -12,14 +12,39 @@
 mod path;
 mod replay;
 
+use crate::estimators::Estimator;
 use crate::kinematics::{arc_step, sinc};
 use crate::params::{self, ParamError};
 use locus_worlds::paths::RecordedPath;
 use locus_worlds::{Pose, wrap_angle};
+use nalgebra::Matrix3;
 use path::WaypointPath;
+use rand_chacha::ChaCha8Rng;
 use replay::ReplayPath;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
+
+/// What a controller sees at a control tick: the time, the ground truth, the robot's belief
+/// (its first estimator) and a random stream of its own. Drives that track the plan follow
+/// the true pose; a controller that acts on the *estimate* (authority sharing, thesis ch. 5)
+/// reads [`ControlInput::estimate`].
+pub struct ControlInput<'a> {
+    /// Time since the start of the drive, s.
+    pub t_s: f64,
+    /// The true pose.
+    pub truth: &'a Pose,
+    /// The robot's first estimator, if it has one.
+    pub estimator: Option<&'a Estimator>,
+    /// The controller's own random stream (users' noise, randomised decisions).
+    pub rng: &'a mut ChaCha8Rng,
+}
+
+impl ControlInput<'_> {
+    /// The first estimator's pose and covariance, if the robot has an estimator.
+    pub fn estimate(&self) -> Option<(Pose, Matrix3<f64>)> {
+        self.estimator.map(|e| (e.pose(), e.covariance()))
+    }
+}
 
 /// A velocity command for a unicycle-like body.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -360,6 +385,12 @@ impl Drive {
             Self::Waypoints(d) => track(&r, pose, Some(d.limits.max_speed_mps)),
             Self::Replay(_) => track(&r, pose, None),
         }
+    }
+
+    /// The command for a control tick: every drive here follows the true pose
+    /// ([`Drive::command`]).
+    pub fn control(&mut self, input: &mut ControlInput<'_>) -> Command {
+        self.command(input.t_s, input.truth)
     }
 
     /// True once the drive has nothing left to do (never for circles, figure eights and

@@ -5,8 +5,7 @@
 //! itself while the frame was on air (radios are half duplex), and no other frame it could
 //! hear overlapped the frame in time (or, with a capture threshold, the frame's power
 //! exceeded the sum of the overlapping ones by that threshold). The exchanges built on top
-//! (SS-/DS-TWR, access schemes, ranging rounds) are driven by the event loop in
-//! [`crate::sim`].
+//! (SS-/DS-TWR, access schemes, ranging rounds) are [`super::exchange`].
 
 use locus_sensors::uwb::{EnergyModel, Exchange, Phy, RangeErrorModel, TwrScheme, UwbParamError};
 use std::sync::Arc;
@@ -159,7 +158,8 @@ impl Frame {
     }
 }
 
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+/// Planar distance, m.
+pub(crate) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 

@@ -1,0 +1,445 @@
+//! The core event loop: time, the queue, physics, the odometry clock, control, logging, and
+//! routing to the [`crate::process`]es. Everything a sensor or radio does lives in its
+//! process; the core only calls their hooks at each encoder sample and hands them their own
+//! events.
+//!
+//! Robots sharing a rate are processed by one event, and their per-robot work runs in chunked
+//! parallel passes ([`parallel`]) whose outcome does not depend on the thread count.
+
+pub mod config;
+pub(crate) mod parallel;
+pub mod robot;
+mod start;
+
+use crate::physics::Physics;
+use crate::process::uwb::RadioReport;
+use crate::process::{CoreRefs, EncoderPass, ProcessEvent, Processes, RobotSetup};
+use crate::queue::{EventQueue, Phase};
+use crate::rng::stream_for;
+use crate::telemetry::{EventKind, Interests, RobotInfo, RobotSample, SimEvent, Sink};
+use crate::time::SimTime;
+use config::{EngineError, RobotConfig, RunReport, SimConfig, SimulationBuilder};
+use locus_robots::drives::ControlInput;
+use locus_worlds::{Pose, World};
+use parallel::{MIN_ROBOTS_PER_THREAD_CONTROL, MIN_ROBOTS_PER_THREAD_ODOMETRY, for_each_chunk};
+use robot::{EstimatorFailure, RobotCore, RobotParts};
+use start::{StartGrid, sample_gaussian3};
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+/// The events of the core queue: the core's own, and each process's wrapped.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Ev {
+    Physics,
+    Odometry { period_ns: u64 },
+    Control { period_ns: u64 },
+    Log,
+    End,
+    Process(ProcessEvent),
+}
+
+/// A simulation of robots in one world for one Monte Carlo run.
+pub struct Simulation {
+    cfg: SimConfig,
+    world: Arc<World>,
+    physics: Physics,
+    robots: Vec<RobotCore>,
+    infos: Vec<RobotInfo>,
+    /// Ground truth of every robot after the last physics step (one buffer, refreshed per
+    /// step, instead of a copy per sensor and control event).
+    poses: Vec<Pose>,
+    queue: EventQueue<Ev>,
+    processes: Processes,
+    /// The run's sink's interests, asked when the run begins.
+    interests: Interests,
+    now: SimTime,
+    events: u64,
+    physics_ticks: u64,
+    contacts: Vec<u64>,
+    started: bool,
+    ended: bool,
+}
+
+/// An estimator failure of robot `r` at `t` as the engine reports it.
+pub(crate) fn estimator_error(r: &RobotCore, t: SimTime, (estimator, source): EstimatorFailure) -> EngineError {
+    EngineError::Estimator { robot: r.name.clone(), estimator, time: t, source }
+}
+
+pub(crate) fn check_period(field: &str, ns: u64) -> Result<(), EngineError> {
+    if ns == 0 {
+        return Err(EngineError::Config { field: field.into(), message: "must be a positive period".into() });
+    }
+    Ok(())
+}
+
+impl Simulation {
+    /// A builder with default settings (10 ms physics, 100 ms telemetry, 60 s).
+    pub fn builder(world: Arc<World>) -> SimulationBuilder {
+        SimulationBuilder::new(world)
+    }
+
+    /// Builds a simulation of `robots` in `world`.
+    pub fn new(world: Arc<World>, robots: Vec<RobotConfig>, cfg: SimConfig) -> Result<Self, EngineError> {
+        check_period("physics_tick", cfg.physics_tick_ns)?;
+        check_period("log_period", cfg.log_period_ns)?;
+        if cfg.threads == 0 {
+            return Err(EngineError::Config { field: "threads".into(), message: "must be at least 1".into() });
+        }
+        let dt_s = cfg.physics_tick_ns as f64 / 1e9;
+        let mut physics = Physics::new(&world, dt_s);
+        let mut cores = Vec::with_capacity(robots.len());
+        let mut infos: Vec<RobotInfo> = Vec::with_capacity(robots.len());
+        let max_radius_m = robots.iter().map(|r| r.body.radius_m()).fold(0.0, f64::max);
+        let mut starts = StartGrid::new(2.0 * max_radius_m);
+        for (index, rc) in robots.iter().enumerate() {
+            check_period(&format!("robots[{index}].odometry_period"), rc.odometry_period_ns)?;
+            check_period(&format!("robots[{index}].control_period"), rc.control_period_ns)?;
+            let radius_m = rc.body.radius_m();
+            if !rc.start.is_finite() || !world.is_free(rc.start.position(), radius_m) {
+                return Err(EngineError::StartBlocked {
+                    index,
+                    robot: rc.name.clone(),
+                    x_m: rc.start.x_m,
+                    y_m: rc.start.y_m,
+                    radius_m,
+                });
+            }
+            if let Some(j) = starts.insert(index, rc.start.position(), radius_m) {
+                return Err(EngineError::StartOverlap { index, a: infos[j].name.clone(), b: rc.name.clone() });
+            }
+            physics.add_robot(&rc.start, radius_m);
+            let entity = rc.noise_entity.unwrap_or(index as u64);
+            let mut init_rng = stream_for(cfg.seed, cfg.run, entity, "initial_estimate");
+            let err = sample_gaussian3(&rc.initial_covariance, &mut init_rng).ok_or_else(|| EngineError::Config {
+                field: format!("robots[{index}].initial_covariance"),
+                message: "must be symmetric positive semi-definite".into(),
+            })?;
+            let est0 = Pose::from_vector(&(rc.start.to_vector() + err));
+            let estimators = rc
+                .estimators
+                .iter()
+                .map(|s| locus_robots::Estimator::new(s, &est0, &rc.initial_covariance))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| EngineError::Config {
+                    field: format!("robots[{index}].estimators"),
+                    message: e.to_string(),
+                })?;
+            let core = RobotCore::new(RobotParts {
+                name: rc.name.clone(),
+                body: rc.body.clone(),
+                drive: rc.drive.clone(),
+                estimators,
+                odometry_rng: stream_for(cfg.seed, cfg.run, entity, "odometry"),
+                control_rng: stream_for(cfg.seed, cfg.run, entity, "control"),
+                start: rc.start,
+                odometry_period_ns: rc.odometry_period_ns,
+                control_period_ns: rc.control_period_ns,
+            });
+            infos.push(RobotInfo {
+                index,
+                name: rc.name.clone(),
+                body: rc.body.kind(),
+                radius_m,
+                // Built when a run begins and only for sinks that want them (see `run_until`):
+                // at 10 000 robots keeping them costs ~110 MB and, measured, 20 % of the run
+                // time through scattered heap blocks.
+                planned_path: Vec::new(),
+                estimators: core.labels().to_vec(),
+            });
+            cores.push(core);
+        }
+        let setups: Vec<RobotSetup<'_>> = robots
+            .iter()
+            .enumerate()
+            .map(|(index, config)| RobotSetup { index, entity: config.noise_entity.unwrap_or(index as u64), config })
+            .collect();
+        let processes = Processes::new(&cfg, &setups)?;
+        let mut sim = Self {
+            contacts: vec![0; cores.len()],
+            cfg,
+            world,
+            physics,
+            robots: cores,
+            infos,
+            poses: Vec::new(),
+            queue: EventQueue::new(),
+            processes,
+            interests: Interests::NONE,
+            now: SimTime::ZERO,
+            events: 0,
+            physics_ticks: 0,
+            started: false,
+            ended: false,
+        };
+        sim.physics.poses_into(&mut sim.poses);
+        sim.schedule_initial();
+        Ok(sim)
+    }
+
+    fn schedule_initial(&mut self) {
+        // Robots sharing a period are processed by one event: with 10 000 robots that is a
+        // handful of heap operations per tick instead of tens of thousands.
+        let odo: BTreeSet<u64> = self.robots.iter().map(|r| r.odometry_period_ns).collect();
+        let ctl: BTreeSet<u64> = self.robots.iter().map(|r| r.control_period_ns).collect();
+        let q = &mut self.queue;
+        q.push(SimTime(self.cfg.physics_tick_ns), Phase::Physics, Ev::Physics);
+        for p in odo {
+            q.push(SimTime(p), Phase::Sensor, Ev::Odometry { period_ns: p });
+        }
+        for p in ctl {
+            q.push(SimTime::ZERO, Phase::Control, Ev::Control { period_ns: p });
+        }
+        q.push(SimTime::ZERO, Phase::Log, Ev::Log);
+        q.push(SimTime(self.cfg.duration_ns), Phase::End, Ev::End);
+    }
+
+    /// The current simulated time.
+    pub fn now(&self) -> SimTime {
+        self.now
+    }
+
+    /// The world.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// Static facts about every robot (`planned_path` is empty here: it is computed for a
+    /// sink's `begin_run` when the sink asks for it; see [`Simulation::planned_path`]).
+    pub fn robot_infos(&self) -> &[RobotInfo] {
+        &self.infos
+    }
+
+    /// The path robot `i`'s drive intends to follow (computed on each call).
+    pub fn planned_path(&self, i: usize) -> Vec<[f64; 2]> {
+        self.robots[i].drive.planned_path()
+    }
+
+    /// Ground-truth pose of robot `i`.
+    pub fn true_pose(&self, i: usize) -> Pose {
+        self.poses[i]
+    }
+
+    /// Current beliefs of robot `i`'s estimators, in [`RobotInfo::estimators`] order.
+    pub fn estimates(&self, i: usize) -> Vec<crate::EstimateSample> {
+        self.robots[i].snapshot()
+    }
+
+    /// True once the run has ended.
+    pub fn is_finished(&self) -> bool {
+        self.ended
+    }
+
+    /// The radio statistics so far (`None` without a radio system).
+    pub fn radio_report(&self) -> Option<RadioReport> {
+        self.processes.uwb.as_ref().map(|u| u.report(self.now))
+    }
+
+    /// Runs to the end (duration, or every drive finished when so configured).
+    pub fn run(&mut self, run_index: usize, sink: &mut dyn Sink) -> Result<RunReport, EngineError> {
+        self.run_until(SimTime(u64::MAX), run_index, sink)
+    }
+
+    /// Processes every event up to and including `until` (or to the end of the run).
+    pub fn run_until(
+        &mut self,
+        until: SimTime,
+        run_index: usize,
+        sink: &mut dyn Sink,
+    ) -> Result<RunReport, EngineError> {
+        if !self.started {
+            self.started = true;
+            self.interests = sink.interests();
+            if self.interests.planned_paths {
+                let infos: Vec<RobotInfo> = self
+                    .infos
+                    .iter()
+                    .zip(&self.robots)
+                    .map(|(info, r)| RobotInfo { planned_path: r.drive.planned_path(), ..info.clone() })
+                    .collect();
+                sink.begin_run(run_index, &self.world, &infos);
+            } else {
+                sink.begin_run(run_index, &self.world, &self.infos);
+            }
+        }
+        while !self.ended {
+            match self.queue.peek_time() {
+                Some(t) if t <= until => {}
+                _ => break,
+            }
+            let Some((t, _phase, ev)) = self.queue.pop() else { break };
+            self.now = t;
+            self.events += 1;
+            self.handle(ev, run_index, sink)?;
+        }
+        Ok(self.report())
+    }
+
+    fn report(&self) -> RunReport {
+        RunReport {
+            end_time: self.now,
+            events: self.events,
+            physics_ticks: self.physics_ticks,
+            contacts: self.contacts.clone(),
+        }
+    }
+
+    /// The core's state lent to a process for one event.
+    fn core_refs<'a>(&'a mut self, sink: &'a mut dyn Sink) -> (&'a mut Processes, CoreRefs<'a>) {
+        let core = CoreRefs {
+            now: self.now,
+            world: &self.world,
+            poses: &self.poses,
+            robots: &mut self.robots,
+            queue: &mut self.queue,
+            sink,
+            interests: self.interests,
+        };
+        (&mut self.processes, core)
+    }
+
+    fn handle(&mut self, ev: Ev, run_index: usize, sink: &mut dyn Sink) -> Result<(), EngineError> {
+        let t = self.now;
+        match ev {
+            Ev::Physics => {
+                for (i, r) in self.robots.iter().enumerate() {
+                    self.physics.command(i, r.command.v_mps, r.command.omega_radps);
+                }
+                let contacts = self.physics.step();
+                self.physics_ticks += 1;
+                if !self.physics.poses_into(&mut self.poses) {
+                    return Err(EngineError::Physics { time: t });
+                }
+                for c in contacts {
+                    self.contacts[c.robot] += 1;
+                    self.emit(sink, c.robot, EventKind::Contact { other_robot: c.other_robot });
+                }
+                self.queue.push(t.plus_nanos(self.cfg.physics_tick_ns), Phase::Physics, Ev::Physics);
+            }
+            Ev::Odometry { period_ns } => {
+                self.odometry(period_ns)?;
+                let mut pass = EncoderPass {
+                    now: t,
+                    period_ns,
+                    world: &self.world,
+                    poses: &self.poses,
+                    robots: &mut self.robots,
+                    threads: self.cfg.threads,
+                    interests: self.interests,
+                };
+                self.processes.on_encoder_sample(&mut pass)?;
+                let (processes, mut core) = self.core_refs(sink);
+                processes.after_encoder_sample(&mut core)?;
+                self.queue.push(t.plus_nanos(period_ns), Phase::Sensor, Ev::Odometry { period_ns });
+            }
+            Ev::Control { period_ns } => {
+                let newly_finished = self.control(period_ns);
+                for robot in newly_finished {
+                    self.emit(sink, robot, EventKind::DriveFinished);
+                }
+                if self.cfg.stop_when_drives_finish && self.robots.iter().all(|r| r.finished) {
+                    self.log(sink);
+                    self.end(run_index, sink);
+                    return Ok(());
+                }
+                self.queue.push(t.plus_nanos(period_ns), Phase::Control, Ev::Control { period_ns });
+            }
+            Ev::Log => {
+                self.log(sink);
+                self.queue.push(t.plus_nanos(self.cfg.log_period_ns), Phase::Log, Ev::Log);
+            }
+            Ev::End => {
+                // Phase::End sorts after Phase::Log: a sample due at the end time was taken.
+                self.end(run_index, sink);
+            }
+            Ev::Process(e) => {
+                let (processes, mut core) = self.core_refs(sink);
+                processes.handle(e, &mut core)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Reports a core event, if the sink wants its kind.
+    fn emit(&self, sink: &mut dyn Sink, robot: usize, kind: EventKind) {
+        if self.interests.wants(kind.mask()) {
+            sink.event(self.now, &SimEvent { robot, kind });
+        }
+    }
+
+    fn end(&mut self, run_index: usize, sink: &mut dyn Sink) {
+        self.ended = true;
+        sink.end_run(run_index, self.now);
+    }
+
+    fn log(&mut self, sink: &mut dyn Sink) {
+        let t = self.now;
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            for (s, e) in r.samples.iter_mut().zip(&r.estimators) {
+                s.pose = e.pose();
+                s.covariance = e.covariance();
+            }
+            let sample = RobotSample {
+                robot: i,
+                true_pose: self.poses[i],
+                estimates: &r.samples,
+                command_v_mps: r.command.v_mps,
+                command_omega_radps: r.command.omega_radps,
+            };
+            sink.sample(t, &sample);
+        }
+    }
+
+    /// Encoder samples for every robot with this period: the true motion since the last
+    /// sample, read through the noisy encoder model, predicts every estimator.
+    fn odometry(&mut self, period_ns: u64) -> Result<(), EngineError> {
+        let t = self.now;
+        let poses = &self.poses;
+        let work = |chunk: &mut [RobotCore], offset: usize| -> Option<(usize, EstimatorFailure)> {
+            for (k, r) in chunk.iter_mut().enumerate() {
+                if r.odometry_period_ns != period_ns {
+                    continue;
+                }
+                if let Err(f) = r.encoder_sample(poses[offset + k], t) {
+                    return Some((offset + k, f));
+                }
+            }
+            None
+        };
+        match for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_ODOMETRY, work) {
+            Some((i, f)) => Err(estimator_error(&self.robots[i], t, f)),
+            None => Ok(()),
+        }
+    }
+
+    /// Drive controllers for every robot with this period (split over threads like the
+    /// encoder samples). Returns robots whose drive just finished.
+    fn control(&mut self, period_ns: u64) -> Vec<usize> {
+        let t_s = self.now.as_secs_f64();
+        let poses = &self.poses;
+        let work = |chunk: &mut [RobotCore], offset: usize| -> Option<()> {
+            for (k, r) in chunk.iter_mut().enumerate() {
+                if r.control_period_ns != period_ns {
+                    continue;
+                }
+                let mut input = ControlInput {
+                    t_s,
+                    truth: &poses[offset + k],
+                    estimator: r.estimators.first(),
+                    rng: &mut r.control_rng,
+                };
+                r.command = r.drive.control(&mut input);
+                r.just_finished = !r.finished && r.drive.is_finished(t_s);
+                r.finished |= r.just_finished;
+            }
+            None
+        };
+        for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_CONTROL, work);
+        let mut finished = Vec::new();
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            if std::mem::take(&mut r.just_finished) {
+                finished.push(i);
+            }
+        }
+        finished
+    }
+}
