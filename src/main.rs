@@ -216,12 +216,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     // The recording plots the probability of the guarantee the study scores.
     #[cfg(feature = "rerun")]
-    let mut rerun = rerun.map(|sink| match &prepared.experiment.study {
-        locus_experiments::schema::Study::Tracking(p) => sink.with_guarantee_radius(p.lambda_m),
-        locus_experiments::schema::Study::Consistency(p) => sink.with_guarantee_radius(p.lambda_m),
-        // The placement bounds u_p by xi; Pr[||e|| < xi] is the matching probability to plot.
-        locus_experiments::schema::Study::Placement(p) => sink.with_guarantee_radius(p.xi_m),
-    });
+    let mut rerun = rerun.map(|sink| sink.with_guarantee_radius(prepared.experiment.study.guarantee_radius_m()));
     #[cfg(not(feature = "rerun"))]
     if args.rrd.is_some() || args.rerun {
         return Err(Error::from(InputError::msg(

@@ -209,3 +209,29 @@ fn social_force_paths_with_a_no_landmark_zone() {
     let windows = |sm: &Value| f(&sm["metrics"]["configs"][1], &["windows_without_candidates"]);
     assert!(windows(&b) >= windows(&a));
 }
+
+/// Shard files carry the placement (the study's prepare stage), so `locus merge` reports
+/// without optimising again: two merges of the same shards, given in either order, write the
+/// same `timings.json` (the wall times of the first shard's placement; optimising again would
+/// measure new ones), and the merged `summary.json` is the unsharded one.
+#[test]
+fn merging_placement_shards_reuses_their_placement() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let d = |n: &str| tmp.path().join(n);
+    let s = |p: &std::path::Path| p.to_str().expect("utf-8").to_string();
+    let exp = "experiments/placement_corridor.ron";
+    run_ok(exp, &d("whole"), &["--quick"]);
+    for i in 0..2 {
+        let o = locus(&["run", exp, "--quick", "--shard", &format!("{i}/2"), "--out", &s(&d(&format!("s{i}")))]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    for (out, order) in [("m01", ["s0", "s1"]), ("m10", ["s1", "s0"])] {
+        let o = locus(&["merge", &s(&d(order[0])), &s(&d(order[1])), "--out", &s(&d(out))]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let read = |dir: &str, f: &str| std::fs::read(d(dir).join(f)).unwrap_or_else(|e| panic!("{dir}/{f}: {e}"));
+    assert_eq!(read("m01", "timings.json"), read("m10", "timings.json"));
+    for f in ["summary.json", "runs.csv", "landmarks.csv"] {
+        assert_eq!(read("m01", f), read("whole", f), "{f}");
+    }
+}

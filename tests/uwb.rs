@@ -196,3 +196,21 @@ fn fleet_quick_collisions_and_determinism() {
         );
     }
 }
+
+/// A fleet laid out tighter than its bodies cannot start: that is the experiment's fault, so
+/// `check` (which builds every cell's simulation) and `run` both say so with exit code 2 and
+/// the field to change, before anything is simulated or written.
+#[test]
+fn a_fleet_packed_tighter_than_its_bodies_is_bad_input_for_check_and_run() {
+    let (dir, path) = variant_of("experiments/uwb_fleet.ron", "fleet_spacing_m: 0.6", "fleet_spacing_m: 0.3");
+    let out = dir.path().join("out");
+    for args in [vec!["check", &path, "--quick"], vec!["run", &path, "--quick", "--out", out.to_str().expect("utf-8")]]
+    {
+        let o = locus(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "locus {args:?}: {err}");
+        assert!(err.contains("bad.ron:") && err.contains("study.fleet_spacing_m: 0.3 m is not more than"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    assert!(!out.exists(), "a rejected run writes nothing");
+}

@@ -4,7 +4,7 @@
 //! per path; the end-to-end figures of the shipped experiments are in the issue notes.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use locus_experiments::placement::clauses::{Platform, path_clauses};
+use locus_experiments::studies::placement::clauses::{Platform, path_clauses};
 use locus_robots::kinematics::{Body, FriWalk};
 use locus_sensors::camera::{ArucoCamera, LandmarkIndex, Sda};
 use locus_sensors::rgbd::RgbdCamera;

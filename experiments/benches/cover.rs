@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use locus_experiments::placement::CoverProblem;
+use locus_experiments::studies::placement::CoverProblem;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

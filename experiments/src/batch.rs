@@ -2,10 +2,9 @@
 
 use crate::error::{Error, InputError, Result};
 use crate::output::{self, fmt_f64};
-use crate::placement::study::Placement;
-use crate::schema::{LoadedExperiment, Overrides, Study as StudySpec};
+use crate::schema::{LoadedExperiment, Overrides};
 use crate::setup::Prepared;
-use crate::studies::{Report, Study, consistency::Consistency, tracking::Tracking};
+use crate::studies::{Report, Study, StudyTask};
 use crate::traces::TraceSink;
 use locus_engine::{NullSink, Sink};
 use serde::{Deserialize, Serialize};
@@ -70,10 +69,10 @@ pub struct Outcome {
     pub runs: std::ops::Range<usize>,
 }
 
-/// The shard file: every run record of one shard, enough for `locus merge` to produce exactly
-/// the unsharded outputs.
+/// The shard file: the study's plan and every run record of one shard, enough for `locus
+/// merge` to produce exactly the unsharded outputs without preparing the study again.
 #[derive(Serialize, Deserialize)]
-struct ShardFile<R> {
+struct ShardFile<P, R> {
     format: String,
     experiment: String,
     fingerprint: String,
@@ -85,10 +84,13 @@ struct ShardFile<R> {
     shard: Shard,
     runs: usize,
     first_run: usize,
+    /// The study's prepare stage, as this shard computed it.
+    plan: P,
     records: Vec<R>,
 }
 
-const SHARD_FORMAT: &str = "locus-shard-1";
+// 2: shard files carry the study's plan.
+const SHARD_FORMAT: &str = "locus-shard-2";
 /// Name of the shard file inside a shard's output directory.
 pub const SHARD_FILE: &str = "shard.json";
 
@@ -107,17 +109,27 @@ fn fingerprint(source: &str, quick: bool, overrides: &Overrides) -> String {
 
 /// Runs `prepared` and writes its outputs into `out_dir`.
 pub fn run(prepared: &Prepared, out_dir: &Path, opts: BatchOptions<'_>) -> Result<Outcome> {
-    match &prepared.experiment.study {
-        StudySpec::Consistency(p) => run_study(&Consistency { params: p.clone() }, prepared, out_dir, opts),
-        StudySpec::Tracking(p) => run_study(&Tracking::new(prepared, p)?, prepared, out_dir, opts),
-        StudySpec::Placement(p) => run_study(&Placement::new(prepared, p)?, prepared, out_dir, opts),
+    if opts.threads == 0 {
+        return Err(InputError::field("--threads", "must be at least 1").into());
+    }
+    prepared.experiment.study.dispatch(prepared, RunTask { out_dir, opts })
+}
+
+/// A batch of the study: build it (with its prepare stage), run, write.
+struct RunTask<'a, 'o> {
+    out_dir: &'a Path,
+    opts: BatchOptions<'o>,
+}
+
+impl StudyTask for RunTask<'_, '_> {
+    type Output = Outcome;
+    fn with<S: Study>(self, prepared: &Prepared, params: &S::Params) -> Result<Outcome> {
+        let study = S::build(prepared, params, None)?;
+        run_study(&study, prepared, self.out_dir, self.opts)
     }
 }
 
 fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts: BatchOptions<'_>) -> Result<Outcome> {
-    if opts.threads == 0 {
-        return Err(InputError::field("--threads", "must be at least 1").into());
-    }
     output::remove_stale_temporaries(out_dir)?;
     let total = prepared.experiment.runs;
     let range = opts.shard.map(|s| s.runs(total)).unwrap_or(0..total);
@@ -136,6 +148,7 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
             shard,
             runs: total,
             first_run: range.start,
+            plan: study.plan(),
             records,
         };
         let text = serde_json::to_vec(&file).map_err(|e| Error::Run(format!("serialising shard: {e}")))?;
@@ -316,24 +329,34 @@ pub fn merge(dirs: &[PathBuf], out_dir: Option<&Path>) -> Result<(PathBuf, Vec<P
         .ok_or_else(|| InputError::msg("shard file has no valid `overrides`").in_file(&shards[0].0))?;
     let loaded = LoadedExperiment::from_str(&source, &origin, &base)?.with_overrides(overrides)?;
     let prepared = Prepared::new(&loaded, quick)?;
-    match &prepared.experiment.study {
-        StudySpec::Consistency(p) => merge_study(&Consistency { params: p.clone() }, &prepared, shards, out_dir),
-        StudySpec::Tracking(p) => merge_study(&Tracking::new(&prepared, p)?, &prepared, shards, out_dir),
-        StudySpec::Placement(p) => merge_study(&Placement::new(&prepared, p)?, &prepared, shards, out_dir),
+    prepared.experiment.study.dispatch(&prepared, MergeTask { shards, out_dir })
+}
+
+/// Joins the shards' records and reports them with the first shard's plan.
+struct MergeTask<'a> {
+    shards: Vec<(PathBuf, serde_json::Value)>,
+    out_dir: Option<&'a Path>,
+}
+
+impl StudyTask for MergeTask<'_> {
+    type Output = (PathBuf, Vec<PathBuf>);
+    fn with<S: Study>(self, prepared: &Prepared, params: &S::Params) -> Result<Self::Output> {
+        merge_study::<S>(prepared, params, self.shards, self.out_dir)
     }
 }
 
 fn merge_study<S: Study>(
-    study: &S,
     prepared: &Prepared,
+    params: &S::Params,
     shards: Vec<(PathBuf, serde_json::Value)>,
     out_dir: Option<&Path>,
 ) -> Result<(PathBuf, Vec<PathBuf>)> {
     let total = prepared.experiment.runs;
     let fp = fingerprint(&prepared.loaded.source, prepared.quick, &prepared.loaded.overrides);
     let mut parts: Vec<(usize, Vec<S::Run>)> = Vec::new();
+    let mut plan: Option<(usize, S::Plan)> = None;
     for (path, v) in shards {
-        let f: ShardFile<S::Run> = serde_json::from_value(v)
+        let f: ShardFile<S::Plan, S::Run> = serde_json::from_value(v)
             .map_err(|e| Error::Input(InputError::msg(format!("malformed shard file: {e}")).in_file(&path)))?;
         if f.fingerprint != fp || f.runs != total {
             return Err(InputError::msg(
@@ -345,8 +368,19 @@ fn merge_study<S: Study>(
         if f.records.len() != f.shard.runs(total).len() || f.first_run != f.shard.runs(total).start {
             return Err(InputError::msg("shard file is incomplete").in_file(&path).into());
         }
-        parts.push((f.first_run, f.records));
+        // The plan is deterministic (same experiment, seed and mode, as the fingerprint
+        // checked): every shard computed the same one, up to the wall times it records for
+        // timings.json, which come from shard 0 (the lowest index given) whatever the order.
+        if plan.as_ref().is_none_or(|(index, _)| f.shard.index < *index) {
+            plan = Some((f.shard.index, f.plan));
+        }
+        // A shard of more shards than runs holds none; it covers nothing.
+        if !f.records.is_empty() {
+            parts.push((f.first_run, f.records));
+        }
     }
+    let plan = plan.map(|(_, p)| p);
+    let study = S::build(prepared, params, plan)?;
     parts.sort_by_key(|p| p.0);
     let mut records = Vec::with_capacity(total);
     for (first, recs) in parts {
@@ -378,16 +412,10 @@ pub fn default_out_dir(name: &str) -> PathBuf {
     PathBuf::from("out").join(name)
 }
 
-/// Checks what the study will build beyond [`Prepared`] (a tracking study's cells) without
-/// running anything, and returns extra lines for `locus check`.
+/// Checks what the study will build beyond [`Prepared`] (the simulations, a tracking study's
+/// cells) without running anything, and returns extra lines for `locus check`.
 pub fn check_study(prepared: &Prepared) -> Result<Vec<String>> {
-    match &prepared.experiment.study {
-        StudySpec::Consistency(_) => Ok(Vec::new()),
-        StudySpec::Tracking(p) => Tracking::check(prepared, p),
-        // Building the placement generates every path and clause: `check` stops at the
-        // schema and the world.
-        StudySpec::Placement(_) => Ok(Vec::new()),
-    }
+    prepared.experiment.study.check(prepared)
 }
 
 /// A line-per-item description of what `prepared` would run (for `locus check`).

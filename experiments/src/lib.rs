@@ -11,7 +11,6 @@ pub mod batch;
 pub mod data;
 pub mod error;
 pub mod output;
-pub mod placement;
 pub mod plot;
 pub mod ronpath;
 pub mod schema;

@@ -7,6 +7,7 @@
 
 use crate::error::InputError;
 use crate::ronpath;
+use crate::studies::StudySpec;
 use locus_robots::drives::DriveSpec;
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::kinematics::Body;
@@ -42,8 +43,8 @@ pub struct Experiment {
     /// The UWB radio system (anchors come from the world); needed by the `tracking` study.
     #[serde(default)]
     pub radio: Option<RadioSpec>,
-    /// What to measure.
-    pub study: Study,
+    /// What to measure (see [`crate::studies`]).
+    pub study: StudySpec,
     /// Overrides applied by `--quick` (a run of seconds for CI and smoke tests).
     #[serde(default)]
     pub quick: Quick,
@@ -136,160 +137,6 @@ impl Default for InitialSigma {
     fn default() -> Self {
         Self { x_m: 0.01, y_m: 0.01, theta_rad: 0.01 }
     }
-}
-
-/// What to measure.
-// Placement parameters (cameras, path sets) are several hundred bytes; one `Study` exists per
-// experiment, so boxing would only add noise to every match.
-#[allow(clippy::large_enum_variant)]
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub enum Study {
-    /// Odometry-only consistency: do predicted covariances match the real error?
-    Consistency(ConsistencyParams),
-    /// UWB tracking (thesis ch. 6): encoders fused with triggered ranging rounds; policies
-    /// compared on the same odometry noise.
-    Tracking(TrackingParams),
-    /// Landmark placement (thesis ch. 4): fewest ArUco landmarks keeping u_p <= xi along
-    /// every expected path; validated by simulating held-out paths.
-    Placement(PlacementParams),
-}
-
-impl Study {
-    /// The study's name in outputs.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Study::Consistency(_) => "consistency",
-            Study::Tracking(_) => "tracking",
-            Study::Placement(_) => "placement",
-        }
-    }
-
-    /// True when the study scores estimates against the truth at every log sample (which
-    /// then must fall on encoder samples).
-    pub fn compares_estimates_at_log_samples(&self) -> bool {
-        match self {
-            Study::Consistency(_) | Study::Tracking(_) => true,
-            // The placement study lays out its own validation runs.
-            Study::Placement(_) => false,
-        }
-    }
-}
-
-/// Parameters of the placement study.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PlacementParams {
-    /// Target uncertainty `xi`, m (thesis: 0.8); must be at least `u_p(N)`.
-    pub xi_m: f64,
-    /// The platform: its odometry model (a FriWalk: `E` and the period `t_s`).
-    pub body: Body,
-    /// The landmark camera (SDA, mount, miss probability, `N`).
-    #[serde(default)]
-    pub camera: locus_sensors::camera::ArucoCamera,
-    /// An RGB-D camera measuring walls (thesis 4.6.1): clause generation propagates with an
-    /// EKF that uses them.
-    #[serde(default)]
-    pub rgbd: Option<locus_sensors::rgbd::RgbdCamera>,
-    /// With `rgbd`, also place without it (thesis Table 4.6's two rows).
-    #[serde(default)]
-    pub compare_without_rgbd: bool,
-    /// Candidate lattice spacing, m (default: from the SDA's inscribed circle, so every
-    /// pose sees a candidate where the floor allows).
-    #[serde(default)]
-    pub candidate_spacing_m: Option<f64>,
-    /// Polygons where no landmark may be placed.
-    #[serde(default)]
-    pub no_landmark_zones: Vec<Vec<[f64; 2]>>,
-    /// The paths the placement must serve.
-    pub paths: PathSet,
-    /// Held-out paths simulated with the chosen deployment (default: none; `Recorded` paths
-    /// hold out their test split automatically).
-    #[serde(default)]
-    pub validation: Option<PathSet>,
-    /// Cover counters n to place for (thesis Table 4.6: 1..7; default [1]).
-    #[serde(default = "default_cover_counters")]
-    pub cover_counters: Vec<u32>,
-    /// With a miss probability: find the smallest n with 1 - zeta(m_i, n) > this for every
-    /// path (thesis (4.8), nu_d).
-    #[serde(default)]
-    pub detection_confidence: Option<f64>,
-    /// Time limit of the exact MILP per cover counter, s (default 10).
-    #[serde(default = "default_exact_time_limit_s")]
-    pub exact_time_limit_s: f64,
-    /// Random-deployment densities (fractions of the candidates) for the baseline of thesis
-    /// Fig. 4.5.
-    #[serde(default)]
-    pub random_fractions: Vec<f64>,
-    /// Random deployments per density (default 50).
-    #[serde(default = "default_random_repeats")]
-    pub random_repeats: usize,
-}
-
-fn default_cover_counters() -> Vec<u32> {
-    vec![1]
-}
-fn default_exact_time_limit_s() -> f64 {
-    10.0
-}
-fn default_random_repeats() -> usize {
-    50
-}
-
-/// Where a placement study's paths come from.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub enum PathSet {
-    /// Planner paths between random points of two different rooms (thesis 4.4.1).
-    Planner {
-        /// Number of paths.
-        count: usize,
-        /// Cruise speed, m/s (default 1.0).
-        #[serde(default = "default_walk_mps")]
-        speed_mps: f64,
-        /// Seed offset from the experiment seed (validation sets use another one).
-        #[serde(default)]
-        seed_offset: u64,
-    },
-    /// Straight paths along a corridor room, both directions, uniformly spaced (thesis 4.6.3).
-    Corridor {
-        /// Number of paths.
-        count: usize,
-        /// The corridor room of the world (default "corridor").
-        #[serde(default = "default_corridor_room")]
-        room: String,
-        /// Distance kept from the walls and the ends, m (default 0.5).
-        #[serde(default = "default_margin_m")]
-        margin_m: f64,
-        /// Cruise speed, m/s (default 1.0).
-        #[serde(default = "default_walk_mps")]
-        speed_mps: f64,
-    },
-    /// Social-force pedestrians walking the corridor in both directions (thesis 4.4).
-    SocialForce {
-        /// Number of paths.
-        count: usize,
-        /// The corridor room (default "corridor").
-        #[serde(default = "default_corridor_room")]
-        room: String,
-        /// Seed offset from the experiment seed.
-        #[serde(default)]
-        seed_offset: u64,
-    },
-    /// The world's recorded paths (an EWAP dataset), split into `train` paths to place for
-    /// and the rest held out for validation (thesis 4.4.2: 288 and 72).
-    Recorded {
-        /// Paths to place for; the others are the validation set.
-        train: usize,
-    },
-}
-
-fn default_walk_mps() -> f64 {
-    1.0
-}
-fn default_corridor_room() -> String {
-    "corridor".into()
-}
-fn default_margin_m() -> f64 {
-    0.5
 }
 
 /// The UWB radio system as an experiment writes it (anchors are the world's).
@@ -388,146 +235,6 @@ fn default_max_be() -> u32 {
 }
 fn default_max_backoffs() -> u32 {
     4
-}
-
-/// Parameters of the tracking study.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrackingParams {
-    /// Radius of the scored guarantee `Pr[||e_xy|| < lambda]`, m.
-    pub lambda_m: f64,
-    /// Its required probability, in (0, 1).
-    pub psi: f64,
-    /// The trigger policies compared (each on the same odometry noise).
-    pub policies: Vec<PolicySpec>,
-    /// Variations of the setup, each run with every policy (default: one, `base`).
-    #[serde(default)]
-    pub variants: Vec<VariantSpec>,
-    /// Runs (the first ones) whose pseudo-frequencies set a `Matched` policy's rate
-    /// (default 10).
-    #[serde(default = "default_calibration_runs")]
-    pub calibration_runs: usize,
-    /// Grid spacing of fleets made by `fleet_size`, m (default 0.8).
-    #[serde(default = "default_fleet_spacing_m")]
-    pub fleet_spacing_m: f64,
-}
-
-fn default_calibration_runs() -> usize {
-    10
-}
-fn default_fleet_spacing_m() -> f64 {
-    0.8
-}
-
-/// A named trigger policy.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PolicySpec {
-    /// Name in outputs.
-    pub name: String,
-    /// The trigger.
-    pub trigger: PolicyTrigger,
-}
-
-/// A policy's trigger.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub enum PolicyTrigger {
-    /// A fixed rate.
-    Periodic {
-        /// Hz.
-        f_hz: f64,
-    },
-    /// The thesis's adaptive trigger (6.13).
-    Guarantee {
-        /// m.
-        lambda_m: f64,
-        /// In (0, 1).
-        psi: f64,
-    },
-    /// The eigenvalue trigger of thesis ref. [49].
-    Eigen {
-        /// m.
-        lambda_m: f64,
-        /// In (0, 1).
-        psi: f64,
-    },
-    /// Periodic at a statistic of another policy's pseudo-frequencies (in the same variant,
-    /// over the calibration runs): thesis Fig. 6.8's periodic rates.
-    Matched {
-        /// The adaptive policy it is matched to.
-        policy: String,
-        /// Which statistic.
-        statistic: Statistic,
-    },
-}
-
-impl PolicyTrigger {
-    /// The robots' trigger of a policy with its own parameters; `None` for `Matched`, whose
-    /// rate comes from another policy's runs.
-    pub fn fixed(&self) -> Option<locus_robots::TriggerSpec> {
-        use locus_robots::TriggerSpec;
-        match *self {
-            PolicyTrigger::Periodic { f_hz } => Some(TriggerSpec::Periodic { f_hz }),
-            PolicyTrigger::Guarantee { lambda_m, psi } => Some(TriggerSpec::Guarantee { lambda_m, psi }),
-            PolicyTrigger::Eigen { lambda_m, psi } => Some(TriggerSpec::Eigen { lambda_m, psi }),
-            PolicyTrigger::Matched { .. } => None,
-        }
-    }
-}
-
-/// A statistic of pseudo-frequencies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Statistic {
-    /// The smallest.
-    Min,
-    /// The mean.
-    Mean,
-    /// The largest.
-    Max,
-}
-
-/// A variation of the experiment's setup; unset fields keep the experiment's values.
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct VariantSpec {
-    /// Name in outputs.
-    pub name: String,
-    /// Both wheels' `k`, m^1/2 (unicycles).
-    #[serde(default)]
-    pub k_sqrt_m: Option<f64>,
-    /// Range variance `nu`, m^2 (radio and filter).
-    #[serde(default)]
-    pub range_variance_m2: Option<f64>,
-    /// The drives' (peak) speed, m/s.
-    #[serde(default)]
-    pub speed_mps: Option<f64>,
-    /// Replace the robots by this many copies of the first one, on a grid around its start.
-    #[serde(default)]
-    pub fleet_size: Option<usize>,
-    /// Channel access.
-    #[serde(default)]
-    pub access: Option<AccessSpec>,
-    /// Ranging scheme.
-    #[serde(default)]
-    pub twr: Option<locus_sensors::uwb::TwrScheme>,
-    /// Retry backoff base after an empty round, ms (see `radio.retry_backoff_ms`).
-    #[serde(default)]
-    pub retry_backoff_ms: Option<f64>,
-}
-
-/// Parameters of the consistency study.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ConsistencyParams {
-    /// Radius of the guarantee `Pr[||e_xy|| < lambda]`, m.
-    pub lambda_m: f64,
-    /// Confidence of the NEES bounds (default 0.95).
-    #[serde(default = "default_confidence")]
-    pub nees_confidence: f64,
-}
-
-fn default_confidence() -> f64 {
-    0.95
 }
 
 /// A parsed experiment with the file it came from (for relative paths and error positions).
@@ -655,7 +362,7 @@ impl LoadedExperiment {
 
 /// Names that become file names: letters, digits, `_` and `-` only, so they can neither
 /// escape the output directory nor collide after a path separator.
-fn check_file_name(field: &str, name: &str) -> Result<(), InputError> {
+pub(crate) fn check_file_name(field: &str, name: &str) -> Result<(), InputError> {
     if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
         return Err(InputError::field(
             field,
@@ -671,7 +378,7 @@ const MIN_PERIOD_S: f64 = 1e-4;
 /// Most Monte Carlo runs of one experiment (shard a larger campaign).
 const MAX_RUNS: usize = 1_000_000;
 /// Largest fleet a tracking variant may make.
-const MAX_FLEET: usize = 10_000;
+pub(crate) const MAX_FLEET: usize = 10_000;
 
 impl RadioSpec {
     fn validate(&self) -> Result<(), InputError> {
@@ -701,7 +408,7 @@ impl RadioSpec {
 }
 
 /// A retry backoff base: positive, at most one second.
-fn backoff_ms(field: &str, ms: f64) -> Result<(), InputError> {
+pub(crate) fn backoff_ms(field: &str, ms: f64) -> Result<(), InputError> {
     positive(field, ms)?;
     if ms > 1000.0 {
         return Err(InputError::field(field, format!("must be at most 1000 ms, got {ms}")));
@@ -711,7 +418,7 @@ fn backoff_ms(field: &str, ms: f64) -> Result<(), InputError> {
 
 /// A positive time in microseconds of at most one second (longer MAC timings are mistakes,
 /// and bounding them keeps every nanosecond product far from overflow).
-fn at_most_a_second(field: &str, us: f64) -> Result<(), InputError> {
+pub(crate) fn at_most_a_second(field: &str, us: f64) -> Result<(), InputError> {
     positive(field, us)?;
     if us > 1e6 {
         return Err(InputError::field(field, format!("must be at most 1 s (1e6 us), got {us} us")));
@@ -720,7 +427,7 @@ fn at_most_a_second(field: &str, us: f64) -> Result<(), InputError> {
 }
 
 impl AccessSpec {
-    fn validate(&self, field: &str) -> Result<(), InputError> {
+    pub(crate) fn validate(&self, field: &str) -> Result<(), InputError> {
         match self {
             AccessSpec::Aloha => Ok(()),
             AccessSpec::Csma { cca_us, backoff_unit_us, min_be, max_be, .. } => {
@@ -751,7 +458,7 @@ impl AccessSpec {
     }
 }
 
-fn rate(field: &str, hz: f64) -> Result<(), InputError> {
+pub(crate) fn rate(field: &str, hz: f64) -> Result<(), InputError> {
     positive(field, hz)?;
     if hz > 1.0 / MIN_PERIOD_S {
         return Err(InputError::field(field, format!("must be at most 10 kHz, got {hz}")));
@@ -759,7 +466,7 @@ fn rate(field: &str, hz: f64) -> Result<(), InputError> {
     Ok(())
 }
 
-fn positive(field: &str, v: f64) -> Result<(), InputError> {
+pub(crate) fn positive(field: &str, v: f64) -> Result<(), InputError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -767,7 +474,7 @@ fn positive(field: &str, v: f64) -> Result<(), InputError> {
     }
 }
 
-fn non_negative(field: &str, v: f64) -> Result<(), InputError> {
+pub(crate) fn non_negative(field: &str, v: f64) -> Result<(), InputError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
@@ -814,7 +521,7 @@ impl Experiment {
         if self.runs > MAX_RUNS {
             return Err(InputError::field("runs", format!("must be at most {MAX_RUNS}, got {}", self.runs)));
         }
-        if self.robots.is_empty() && !matches!(self.study, Study::Placement(_)) {
+        if self.robots.is_empty() && !self.study.allows_no_robots() {
             return Err(InputError::field("robots", "must list at least one robot"));
         }
         for (i, r) in self.robots.iter().enumerate() {
@@ -865,19 +572,7 @@ impl Experiment {
             }
             rate(&f("control_rate_hz"), r.control_rate_hz)?;
         }
-        match &self.study {
-            Study::Consistency(p) => {
-                positive("study.lambda_m", p.lambda_m)?;
-                if !(p.nees_confidence > 0.0 && p.nees_confidence < 1.0) {
-                    return Err(InputError::field(
-                        "study.nees_confidence",
-                        format!("must be in (0, 1), got {}", p.nees_confidence),
-                    ));
-                }
-            }
-            Study::Tracking(p) => self.validate_tracking(p)?,
-            Study::Placement(p) => self.validate_placement(p)?,
-        }
+        self.study.validate(self)?;
         if let Some(r) = &self.radio {
             r.validate()?;
         }
@@ -893,174 +588,6 @@ impl Experiment {
         }
         if let Some(d) = self.quick.duration_s {
             positive("quick.duration_s", d)?;
-        }
-        Ok(())
-    }
-
-    fn validate_placement(&self, p: &PlacementParams) -> Result<(), InputError> {
-        positive("study.xi_m", p.xi_m)?;
-        p.body.validate().map_err(|e| InputError::field(format!("study.body.{}", e.field), e.message))?;
-        if !matches!(p.body, Body::FriWalk(_)) {
-            return Err(InputError::field(
-                "study.body",
-                "the placement study models the FriWalk (thesis 4.1.2): use `FriWalk(...)`",
-            ));
-        }
-        p.camera.validate().map_err(|e| InputError::field(format!("study.camera.{}", e.field), e.message))?;
-        if let Some(r) = &p.rgbd {
-            r.validate().map_err(|e| InputError::field(format!("study.rgbd.{}", e.field), e.message))?;
-        }
-        if p.compare_without_rgbd && p.rgbd.is_none() {
-            return Err(InputError::field("study.compare_without_rgbd", "needs an `rgbd` camera to compare against"));
-        }
-        let up_n = locus_robots::metrics::u_p(&p.camera.covariance.matrix());
-        if p.xi_m < up_n {
-            return Err(InputError::field(
-                "study.xi_m",
-                format!(
-                    "must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a landmark fix, got {}",
-                    p.xi_m
-                ),
-            ));
-        }
-        if let Some(s) = p.candidate_spacing_m {
-            positive("study.candidate_spacing_m", s)?;
-            if s < 0.05 {
-                return Err(InputError::field(
-                    "study.candidate_spacing_m",
-                    format!("must be at least 0.05 m, got {s}"),
-                ));
-            }
-        }
-        for (i, z) in p.no_landmark_zones.iter().enumerate() {
-            if z.len() < 3 || z.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(InputError::field(
-                    format!("study.no_landmark_zones[{i}]"),
-                    "must be a polygon of at least 3 finite points",
-                ));
-            }
-        }
-        let check_set = |field: &str, set: &PathSet| -> Result<(), InputError> {
-            let count = match set {
-                PathSet::Planner { count, speed_mps, .. } | PathSet::Corridor { count, speed_mps, .. } => {
-                    positive(&format!("{field}.speed_mps"), *speed_mps)?;
-                    *count
-                }
-                PathSet::SocialForce { count, .. } => *count,
-                PathSet::Recorded { train } => {
-                    if !matches!(self.world, WorldSource::Ewap(_)) {
-                        return Err(InputError::field(field, "Recorded paths need `world: Ewap(\"<dataset dir>\")`"));
-                    }
-                    *train
-                }
-            };
-            if count == 0 {
-                return Err(InputError::field(field, "the path set is empty: count must be at least 1"));
-            }
-            if count > 100_000 {
-                return Err(InputError::field(field, format!("at most 100000 paths, got {count}")));
-            }
-            Ok(())
-        };
-        check_set("study.paths", &p.paths)?;
-        if let Some(v) = &p.validation {
-            check_set("study.validation", v)?;
-        }
-        if p.cover_counters.is_empty() || p.cover_counters.iter().any(|n| *n == 0 || *n > 100) {
-            return Err(InputError::field("study.cover_counters", "must list counters between 1 and 100"));
-        }
-        if let Some(c) = p.detection_confidence
-            && !(c > 0.0 && c < 1.0)
-        {
-            return Err(InputError::field("study.detection_confidence", format!("must be in (0, 1), got {c}")));
-        }
-        positive("study.exact_time_limit_s", p.exact_time_limit_s)?;
-        if p.exact_time_limit_s > 3600.0 {
-            return Err(InputError::field("study.exact_time_limit_s", "must be at most 3600 s"));
-        }
-        for (i, f) in p.random_fractions.iter().enumerate() {
-            if !(*f > 0.0 && *f <= 1.0) {
-                return Err(InputError::field(
-                    format!("study.random_fractions[{i}]"),
-                    format!("must be in (0, 1], got {f}"),
-                ));
-            }
-        }
-        if p.random_repeats == 0 || p.random_repeats > 10_000 {
-            return Err(InputError::field("study.random_repeats", "must be between 1 and 10000"));
-        }
-        Ok(())
-    }
-
-    fn validate_tracking(&self, p: &TrackingParams) -> Result<(), InputError> {
-        if self.radio.is_none() {
-            return Err(InputError::field("study", "the tracking study needs a `radio: (...)` section"));
-        }
-        positive("study.lambda_m", p.lambda_m)?;
-        if !(p.psi > 0.0 && p.psi < 1.0) {
-            return Err(InputError::field("study.psi", format!("must be in (0, 1), got {}", p.psi)));
-        }
-        positive("study.fleet_spacing_m", p.fleet_spacing_m)?;
-        if p.calibration_runs == 0 {
-            return Err(InputError::field("study.calibration_runs", "must be at least 1"));
-        }
-        if p.policies.is_empty() {
-            return Err(InputError::field("study.policies", "must list at least one policy"));
-        }
-        for (i, pol) in p.policies.iter().enumerate() {
-            let f = |s: &str| format!("study.policies[{i}].{s}");
-            check_file_name(&f("name"), &pol.name)?;
-            if p.policies[..i].iter().any(|o| o.name == pol.name) {
-                return Err(InputError::field(f("name"), format!("policy name {:?} is used twice", pol.name)));
-            }
-            if let PolicyTrigger::Matched { policy, .. } = &pol.trigger {
-                match p.policies.iter().find(|o| &o.name == policy) {
-                    Some(o) if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
-                    }
-                    Some(_) => {
-                        return Err(InputError::field(
-                            f("trigger.policy"),
-                            format!(
-                                "policy {policy:?} has a fixed rate; match an adaptive (Guarantee or Eigen) policy"
-                            ),
-                        ));
-                    }
-                    None => {
-                        return Err(InputError::field(f("trigger.policy"), format!("no policy is named {policy:?}")));
-                    }
-                }
-                continue;
-            }
-            if let Some(spec) = pol.trigger.fixed() {
-                spec.validate().map_err(|e| InputError::field(f(&format!("trigger.{}", e.field)), e.message))?;
-            }
-        }
-        for (i, v) in p.variants.iter().enumerate() {
-            let f = |s: &str| format!("study.variants[{i}].{s}");
-            check_file_name(&f("name"), &v.name)?;
-            if p.variants[..i].iter().any(|o| o.name == v.name) {
-                return Err(InputError::field(f("name"), format!("variant name {:?} is used twice", v.name)));
-            }
-            if let Some(k) = v.k_sqrt_m {
-                non_negative(&f("k_sqrt_m"), k)?;
-            }
-            if let Some(nu) = v.range_variance_m2 {
-                non_negative(&f("range_variance_m2"), nu)?;
-            }
-            if let Some(s) = v.speed_mps {
-                positive(&f("speed_mps"), s)?;
-            }
-            if let Some(n) = v.fleet_size
-                && !(1..=MAX_FLEET).contains(&n)
-            {
-                return Err(InputError::field(f("fleet_size"), format!("must be between 1 and {MAX_FLEET}, got {n}")));
-            }
-            if let Some(a) = &v.access {
-                a.validate(&f("access"))?;
-            }
-            if let Some(ms) = v.retry_backoff_ms {
-                backoff_ms(&f("retry_backoff_ms"), ms)?;
-            }
         }
         Ok(())
     }

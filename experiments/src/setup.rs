@@ -1,8 +1,8 @@
 //! Turning a validated experiment into engine configurations: world, datasets, robots.
 
-use crate::error::InputError;
+use crate::error::{Error, InputError};
 use crate::schema::{AccessSpec, Experiment, LoadedExperiment, RadioSpec, WorldSource};
-use locus_engine::{Access, RadioConfig, RobotConfig, SimConfig, Simulation};
+use locus_engine::{Access, EngineError, RadioConfig, RobotConfig, SimConfig, Simulation};
 use locus_robots::kinematics::Body;
 use locus_worlds::paths::RecordedPath;
 use locus_worlds::{Pose, World};
@@ -180,9 +180,27 @@ impl Prepared {
         &self.robots
     }
 
-    /// A fresh simulation of run `run`.
-    pub fn simulation(&self, run: usize, threads: usize) -> Result<Simulation, locus_engine::EngineError> {
+    /// A fresh simulation of run `run`; a configuration the engine rejects is a located
+    /// input error (see [`Prepared::engine_error`]).
+    pub fn simulation(&self, run: usize, threads: usize) -> Result<Simulation, Error> {
         Simulation::new(self.world.clone(), self.robots.clone(), self.sim_config(run, threads))
+            .map_err(|e| self.engine_error(e))
+    }
+
+    /// An error of the engine as the experiment layer reports it: a setting the engine
+    /// rejects while building a simulation (a period, a start in a wall or on another robot,
+    /// the radio) is bad input, located at its field (exit 2); a failure while running (an
+    /// estimator, the physics) is a run failure (exit 1).
+    pub fn engine_error(&self, e: EngineError) -> Error {
+        let input = match &e {
+            EngineError::Config { field, message } => InputError::field(field.clone(), message.clone()),
+            EngineError::Radio { field, message } => InputError::field(format!("radio.{field}"), message.clone()),
+            EngineError::StartBlocked { index, .. } | EngineError::StartOverlap { index, .. } => {
+                InputError::field(format!("robots[{index}].start"), e.to_string())
+            }
+            EngineError::Estimator { .. } | EngineError::Physics { .. } => return Error::Run(e.to_string()),
+        };
+        self.loaded.locate(input).into()
     }
 
     /// Log sample times of a run, s (the metric time axis).

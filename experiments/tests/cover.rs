@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use locus_experiments::placement::{CoverProblem, LpSolution};
+use locus_experiments::studies::placement::{CoverProblem, LpSolution};
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;

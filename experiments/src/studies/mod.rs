@@ -1,19 +1,123 @@
-//! Studies: what a batch of Monte Carlo runs measures and reports.
+//! Studies: what a batch of Monte Carlo runs measures and reports, and the one registry of
+//! them.
 //!
-//! A study runs one Monte Carlo run into a serialisable per-run record, and turns the records
-//! of all runs (in run-index order) into a report. Because the report is a pure function of
-//! the ordered records, a batch gives byte-identical results for any thread count, and shards
-//! merged with `locus merge` give exactly the unsharded result.
+//! A study is a folder here (`studies/<name>/`: its parameters and their validation in
+//! `params.rs`, the study in `mod.rs`, helpers beside them) implementing [`Study`]: an
+//! optional *prepare* stage computed once ([`Study::Plan`]: the placement's deployment, the
+//! tracking study's calibrated rates), one Monte Carlo run into a serialisable record, and the
+//! report of all records. The report is a pure function of the plan and the ordered records,
+//! so a batch gives byte-identical results for any thread count, and `locus merge` of shard
+//! files (which carry the plan) gives exactly the unsharded result without preparing again.
+//!
+//! [`StudySpec`] is the registry: the study section of an experiment file, and the only place
+//! that matches over studies. A new study is its folder, a variant with its arms in the
+//! matches below, and its experiments in [`crate::shipped`].
 
 pub mod consistency;
+pub mod placement;
 pub mod tracking;
 
-use crate::error::Result;
+use crate::error::{InputError, Result};
 use crate::output::Csv;
+use crate::schema::Experiment;
 use crate::setup::Prepared;
+use consistency::{Consistency, ConsistencyParams};
 use locus_engine::Sink;
-use serde::Serialize;
+use placement::{Placement, PlacementParams};
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use tracking::{Tracking, TrackingParams};
+
+/// What to measure: the `study:` section of an experiment.
+// Placement parameters (cameras, path sets) are several hundred bytes; one `StudySpec` exists
+// per experiment, so boxing would only add noise to every match.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub enum StudySpec {
+    /// Odometry-only consistency: do predicted covariances match the real error?
+    Consistency(ConsistencyParams),
+    /// UWB tracking (thesis ch. 6): encoders fused with triggered ranging rounds; policies
+    /// compared on the same odometry noise.
+    Tracking(TrackingParams),
+    /// Landmark placement (thesis ch. 4): fewest ArUco landmarks keeping u_p <= xi along
+    /// every expected path; validated by simulating held-out paths.
+    Placement(PlacementParams),
+}
+
+impl StudySpec {
+    /// The study's name in outputs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            StudySpec::Consistency(_) => "consistency",
+            StudySpec::Tracking(_) => "tracking",
+            StudySpec::Placement(_) => "placement",
+        }
+    }
+
+    /// True when the study scores estimates against the truth at every log sample (which
+    /// then must fall on encoder samples).
+    pub fn compares_estimates_at_log_samples(&self) -> bool {
+        match self {
+            StudySpec::Consistency(_) | StudySpec::Tracking(_) => true,
+            // The placement study lays out its own validation runs.
+            StudySpec::Placement(_) => false,
+        }
+    }
+
+    /// True when the experiment may list no robot (the study brings its own platform).
+    pub fn allows_no_robots(&self) -> bool {
+        matches!(self, StudySpec::Placement(_))
+    }
+
+    /// The radius `lambda` of the guarantee `Pr[||e|| < lambda]` the study scores; a
+    /// recording plots that probability. The placement bounds u_p by xi: Pr[||e|| < xi] is the
+    /// matching probability.
+    pub fn guarantee_radius_m(&self) -> f64 {
+        match self {
+            StudySpec::Consistency(p) => p.lambda_m,
+            StudySpec::Tracking(p) => p.lambda_m,
+            StudySpec::Placement(p) => p.xi_m,
+        }
+    }
+
+    /// Checks the study's values that do not need the world.
+    pub(crate) fn validate(&self, experiment: &Experiment) -> Result<(), InputError> {
+        match self {
+            StudySpec::Consistency(p) => p.validate(),
+            StudySpec::Tracking(p) => p.validate(experiment),
+            StudySpec::Placement(p) => p.validate(experiment),
+        }
+    }
+
+    /// Checks what the study builds beyond [`Prepared`] without running it, and returns
+    /// extra lines for `locus check`.
+    pub fn check(&self, prepared: &Prepared) -> Result<Vec<String>> {
+        match self {
+            StudySpec::Consistency(_) => consistency::check(prepared),
+            StudySpec::Tracking(p) => Tracking::check(prepared, p),
+            // Building the placement generates every path and clause: `check` stops at the
+            // schema and the world.
+            StudySpec::Placement(_) => Ok(Vec::new()),
+        }
+    }
+
+    /// Runs `task` with this study's type.
+    pub(crate) fn dispatch<T: StudyTask>(&self, prepared: &Prepared, task: T) -> Result<T::Output> {
+        match self {
+            StudySpec::Consistency(p) => task.with::<Consistency>(prepared, p),
+            StudySpec::Tracking(p) => task.with::<Tracking>(prepared, p),
+            StudySpec::Placement(p) => task.with::<Placement>(prepared, p),
+        }
+    }
+}
+
+/// Something done with a study whatever its type (run a batch, merge shards).
+pub(crate) trait StudyTask {
+    /// Its result.
+    type Output;
+    /// Does it with study type `S` and its parameters.
+    fn with<S: Study>(self, prepared: &Prepared, params: &S::Params) -> Result<Self::Output>;
+}
 
 /// What a study reports after all runs.
 pub struct Report {
@@ -29,9 +133,18 @@ pub struct Report {
 }
 
 /// A study.
-pub trait Study: Sync {
+pub trait Study: Sync + Sized {
+    /// Its parameters (its [`StudySpec`] variant).
+    type Params;
+    /// What its prepare stage computes once before the runs (`()` when nothing); shard files
+    /// carry it, so `locus merge` does not compute it again.
+    type Plan: Serialize + DeserializeOwned;
     /// The record of one Monte Carlo run.
     type Run: Serialize + DeserializeOwned + Send;
+    /// Builds the study, computing its plan, or taking `plan` as computed by a shard.
+    fn build(prepared: &Prepared, params: &Self::Params, plan: Option<Self::Plan>) -> Result<Self>;
+    /// Its plan, as shard files carry it.
+    fn plan(&self) -> &Self::Plan;
     /// Runs Monte Carlo run `run`; `extra` also observes it (traces, recordings).
     fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<Self::Run>;
     /// The report of all runs, given in run-index order.

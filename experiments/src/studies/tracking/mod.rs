@@ -13,15 +13,18 @@
 //! collisions, airtime and energy per robot, channel utilisation, and for fleets the share of
 //! robots meeting the bound.
 
+pub mod params;
+
+pub use params::{PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
+
 use super::{Report, Study};
 use crate::error::{Error, InputError, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
-use crate::schema::{PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 use crate::setup::{Prepared, radio_config_with};
 use locus_engine::{
-    EventKind, EventMask, Interests, RadioConfig, RobotConfig, RobotInfo, RobotSample, Sensors, SimConfig, SimEvent,
-    SimTime, Simulation, Sink, TagConfig,
+    EngineError, EventKind, EventMask, Interests, RadioConfig, RobotConfig, RobotInfo, RobotSample, Sensors, SimConfig,
+    SimEvent, SimTime, Simulation, Sink, TagConfig,
 };
 use locus_robots::TriggerSpec;
 use locus_robots::drives::DriveSpec;
@@ -50,6 +53,15 @@ pub struct Tracking {
     params: TrackingParams,
     variants: Vec<VariantSpec>,
     cells: Vec<Cell>,
+    plan: TrackingPlan,
+}
+
+/// The tracking study's prepare stage: the rate of every `Matched` policy, from its reference
+/// policy's pseudo-frequencies over the calibration runs (computed once; shard files carry it).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct TrackingPlan {
+    /// Per cell: the periodic rate of a `Matched` policy, Hz (`None` for other policies).
+    pub matched_hz: Vec<Option<f64>>,
 }
 
 /// What one tag did in one run.
@@ -181,15 +193,35 @@ impl Tracking {
     /// Builds every cell; `Matched` policies are resolved by simulating their reference
     /// policy over the calibration runs (in every process alike, so shards agree).
     pub fn new(prepared: &Prepared, params: &TrackingParams) -> Result<Self> {
-        let mut study = Self::cells_only(prepared, params)?;
-        study.resolve_matched(prepared)?;
-        Ok(study)
+        Self::build(prepared, params, None)
     }
 
-    /// Checks every cell (fleet layouts, variant overrides, radio settings) without simulating
-    /// anything; `Matched` rates are not resolved. Returns a one-line description per variant.
+    /// The cells with the rates of `plan` applied.
+    fn apply(&mut self, plan: TrackingPlan) -> Result<()> {
+        if plan.matched_hz.len() != self.cells.len() {
+            return Err(Error::Run(format!(
+                "the tracking plan has {} cells, the experiment {}",
+                plan.matched_hz.len(),
+                self.cells.len()
+            )));
+        }
+        for (cell, hz) in self.cells.iter_mut().zip(&plan.matched_hz) {
+            if let Some(f_hz) = *hz {
+                cell.trigger = TriggerSpec::Periodic { f_hz };
+            }
+        }
+        self.plan = plan;
+        Ok(())
+    }
+
+    /// Checks every cell (fleet layouts, variant overrides, radio settings, and that each
+    /// cell's simulation builds) without running anything; `Matched` rates are not resolved.
+    /// Returns a one-line description per variant.
     pub fn check(prepared: &Prepared, params: &TrackingParams) -> Result<Vec<String>> {
         let study = Self::cells_only(prepared, params)?;
+        for c in 0..study.cells.len() {
+            study.simulation(prepared, c, 0, 1)?;
+        }
         Ok(study
             .variants
             .iter()
@@ -246,7 +278,7 @@ impl Tracking {
                 cells.push(Cell { variant: vi, policy: pi, trigger, robots: robots.clone(), radio: radio.clone() });
             }
         }
-        Ok(Self { params: params.clone(), variants, cells })
+        Ok(Self { params: params.clone(), variants, cells, plan: TrackingPlan::default() })
     }
 
     /// The robots of variant `v`: the experiment's, with its overrides, or a fleet of copies
@@ -261,6 +293,18 @@ impl Tracking {
         let field = |s: &str| format!("study.variants[{vi}].{s}");
         let mut entries: Vec<(usize, Pose)> = (0..exp.robots.len()).map(|i| (i, prepared.start(i))).collect::<Vec<_>>();
         if let Some(n) = v.fleet_size {
+            let diameter_m = 2.0 * prepared.robot_configs()[0].body.radius_m();
+            // Bodies exactly a diameter apart touch, and the grid's rounding makes some overlap.
+            if n > 1 && spacing_m <= diameter_m {
+                return Err(InputError::field(
+                    "study.fleet_spacing_m",
+                    format!(
+                        "{spacing_m} m is not more than the {diameter_m:.2} m body diameter: the {n} robots of \
+                         variant {:?} would start touching or overlapping",
+                        v.name
+                    ),
+                ));
+            }
             let cols = (n as f64).sqrt().ceil() as usize;
             let rows = n.div_ceil(cols);
             let s0 = prepared.start(0);
@@ -321,9 +365,11 @@ impl Tracking {
         Ok(out)
     }
 
-    /// Sets the rate of every `Matched` policy from its reference policy's pseudo-frequencies.
-    fn resolve_matched(&mut self, prepared: &Prepared) -> Result<()> {
+    /// The prepare stage: the rate of every `Matched` policy from its reference policy's
+    /// pseudo-frequencies.
+    fn resolve_matched(&self, prepared: &Prepared) -> Result<TrackingPlan> {
         let runs = self.params.calibration_runs.min(prepared.experiment.runs);
+        let mut plan = TrackingPlan { matched_hz: vec![None; self.cells.len()] };
         for c in 0..self.cells.len() {
             let PolicyTrigger::Matched { policy, statistic } = &self.params.policies[self.cells[c].policy].trigger
             else {
@@ -353,9 +399,9 @@ impl Tracking {
                 Statistic::Max => freqs.iter().copied().fold(0.0, f64::max),
                 Statistic::Mean => freqs.iter().sum::<f64>() / freqs.len() as f64,
             };
-            self.cells[c].trigger = TriggerSpec::Periodic { f_hz };
+            plan.matched_hz[c] = Some(f_hz);
         }
-        Ok(())
+        Ok(plan)
     }
 
     /// The bound a cell is scored against: an adaptive policy's own `(lambda, psi)`, the
@@ -395,7 +441,21 @@ impl Tracking {
             stop_when_drives_finish: true,
             ..prepared.sim_config(run, threads)
         };
-        Simulation::new(prepared.world.clone(), robots, cfg).map_err(|e| Error::Run(format!("{prefix}: {e}")))
+        Simulation::new(prepared.world.clone(), robots, cfg).map_err(|e| match e {
+            // The robots of a fleet are laid out by the study, not listed in the file.
+            EngineError::StartOverlap { .. } | EngineError::StartBlocked { .. }
+                if self.variants[cell.variant].fleet_size.is_some() =>
+            {
+                prepared
+                    .loaded
+                    .locate(InputError::field(
+                        format!("study.variants[{}].fleet_size", cell.variant),
+                        format!("{prefix}: {e}: make the fleet smaller or change study.fleet_spacing_m"),
+                    ))
+                    .into()
+            }
+            e => prepared.engine_error(e),
+        })
     }
 
     fn run_cell<'s>(
@@ -535,7 +595,26 @@ fn pool(runs: &[RunRecord], c: usize) -> Pooled {
 }
 
 impl Study for Tracking {
+    type Params = TrackingParams;
+    type Plan = TrackingPlan;
     type Run = RunRecord;
+
+    /// Builds every cell; `Matched` policies get their rate from `plan`, or by simulating
+    /// their reference policy over the calibration runs (in every process alike, so shards
+    /// agree).
+    fn build(prepared: &Prepared, params: &TrackingParams, plan: Option<TrackingPlan>) -> Result<Self> {
+        let mut study = Self::cells_only(prepared, params)?;
+        let plan = match plan {
+            Some(p) => p,
+            None => study.resolve_matched(prepared)?,
+        };
+        study.apply(plan)?;
+        Ok(study)
+    }
+
+    fn plan(&self) -> &TrackingPlan {
+        &self.plan
+    }
 
     fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
         // The run-0 sink (recording, traces) sees the cells of the first variant, side by side.

@@ -105,7 +105,7 @@ pub enum CoverError {
 /// The fields are public for reading. [`CoverProblem::new`] validates them; a value built
 /// directly with unsorted, repeated or out-of-range entries is tolerated by every method (they
 /// work on a cleaned copy: out-of-range entries ignored, repeats merged) but never panics.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct CoverProblem {
     /// Number of candidate locations (columns of the coverage matrix).
     pub n_candidates: usize,

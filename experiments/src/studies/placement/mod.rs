@@ -1,19 +1,33 @@
-//! The `placement` study (thesis chapter 4): candidates, paths, clauses, greedy / LP / exact
-//! placement with bounds, the random baseline, and validation of the chosen deployment by
-//! simulating held-out paths in the engine with the NBE and the EKF.
+//! The `placement` study (thesis chapter 4): the fewest landmarks so that the positioning
+//! uncertainty stays under the target along every expected path. Candidates, paths, clauses,
+//! greedy / LP / exact placement with bounds, the random baseline, and validation of the
+//! chosen deployment by simulating held-out paths in the engine with the NBE and the EKF.
 //!
-//! The placement itself is deterministic and computed once when the study is built (in every
-//! process alike, so shards agree); the Monte Carlo runs are the validation: run `r` drives
-//! every held-out path with its own noise.
+//! The placement is a set-cover problem over a coverage matrix (thesis 4.3.1): every clause
+//! lists the candidate locations of which at least one (or `n`, the cover counter of thesis
+//! 4.6.2) must hold a landmark. [`cover`] holds the pure algorithms on that matrix: the
+//! subset reduction, the greedy placement, the LP relaxation bounds `m_b` and `M_b`, an exact
+//! MILP minimum with a time limit, the missed-detection probability `zeta(m, n)` and the
+//! iterative choice of the cover counter (condition (4.8)). [`clauses`] generates the clauses
+//! from paths, the camera and the odometry model; [`params`] is what an experiment writes.
+//!
+//! The placement itself is deterministic and computed once, as the study's prepare stage
+//! ([`PlacementPlan`], carried by shard files); the Monte Carlo runs are the validation: run
+//! `r` drives every held-out path with its own noise.
 
-use super::clauses::{PathClauses, Platform, path_clauses};
-use super::cover::{CoverProblem, random_deployment, zeta};
+pub mod clauses;
+pub mod cover;
+pub mod params;
+
+pub use cover::{CoverError, CoverProblem, LpSolution, random_deployment, smallest_cover_counter, zeta};
+pub use params::{PathSet, PlacementParams};
+
 use crate::error::{Error, InputError, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
-use crate::schema::{PathSet, PlacementParams};
 use crate::setup::Prepared;
 use crate::studies::{Report, Study};
+use clauses::{PathClauses, Platform, path_clauses};
 use locus_engine::{
     CameraConfig, EventKind, EventMask, Interests, RobotConfig, Sensors, SimConfig, SimEvent, SimTime, Simulation,
     Sink, Tee,
@@ -34,8 +48,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// One placement configuration (with or without the RGB-D camera).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 struct Config {
-    name: &'static str,
+    name: String,
     rgbd: bool,
     problem: CoverProblem,
     /// Clause index ranges per path (before the global reduction), for the random baseline.
@@ -46,6 +61,7 @@ struct Config {
     clause_time_s: f64,
 }
 
+#[derive(Clone, Debug, Serialize, Deserialize)]
 struct Solution {
     n: u32,
     /// The thesis's greedy (4.3.3) as picked.
@@ -69,13 +85,21 @@ struct Solution {
 /// The study.
 pub struct Placement {
     params: PlacementParams,
+    plan: PlacementPlan,
+    /// The validated deployment's landmarks, indexed for the camera.
+    landmarks: Arc<LandmarkIndex>,
+}
+
+/// The placement, computed once (the study's prepare stage): shard files carry it, so
+/// `locus merge` reports without optimising again.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PlacementPlan {
     candidates: Vec<[f64; 2]>,
     paths: Vec<RecordedPath>,
     validation: Vec<RecordedPath>,
     configs: Vec<Config>,
     /// The deployment validated (config index, solution index).
     chosen: (usize, usize),
-    landmarks: Arc<LandmarkIndex>,
     path_time_s: f64,
     cover_n: Option<u32>,
 }
@@ -163,6 +187,11 @@ fn resample(path: &RecordedPath, dt_s: f64) -> RecordedPath {
 impl Placement {
     /// Generates candidates and paths, the clauses, and solves every cover counter.
     pub fn new(prepared: &Prepared, params: &PlacementParams) -> Result<Self> {
+        Self::with_plan(params, Self::compute_plan(prepared, params)?)
+    }
+
+    /// The prepare stage: candidates, paths, clauses, and every cover counter solved.
+    fn compute_plan(prepared: &Prepared, params: &PlacementParams) -> Result<PlacementPlan> {
         let exp = &prepared.experiment;
         let world = &prepared.world;
         let Body::FriWalk(fw) = &params.body else {
@@ -235,19 +264,25 @@ impl Placement {
         let cover_n = params.detection_confidence.and_then(|conf| Self::smallest_n(&configs[ci], conf));
         let chosen_n = cover_n.unwrap_or(params.cover_counters[0]);
         let sol = configs[ci].solutions.iter().position(|s| s.n == chosen_n).unwrap_or(0);
-        let pts: Vec<[f64; 2]> = configs[ci].solutions[sol].greedy.iter().map(|&i| candidates[i as usize]).collect();
+        Ok(PlacementPlan { candidates, paths, validation, configs, chosen: (ci, sol), path_time_s, cover_n })
+    }
+
+    /// The study around a computed (or deserialised) plan.
+    fn with_plan(params: &PlacementParams, plan: PlacementPlan) -> Result<Self> {
+        let (ci, sol) = plan.chosen;
+        let chosen = plan.configs.get(ci).and_then(|c| c.solutions.get(sol));
+        let Some(chosen) = chosen else {
+            return Err(Error::Run("the placement plan names a deployment it does not hold".into()));
+        };
+        let mut pts = Vec::with_capacity(chosen.greedy.len());
+        for &i in &chosen.greedy {
+            let p = plan.candidates.get(i as usize).ok_or_else(|| {
+                Error::Run(format!("the placement plan's deployment names candidate {i}, which it does not hold"))
+            })?;
+            pts.push(*p);
+        }
         let landmarks = Arc::new(LandmarkIndex::new(&pts, params.camera.sda.r_max_m.max(0.5)));
-        Ok(Self {
-            params: params.clone(),
-            candidates,
-            paths,
-            validation,
-            configs,
-            chosen: (ci, sol),
-            landmarks,
-            path_time_s,
-            cover_n,
-        })
+        Ok(Self { params: params.clone(), plan, landmarks })
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -337,7 +372,16 @@ impl Placement {
                 lp_file: problem.to_cplex_lp(n),
             });
         }
-        Ok(Config { name, rgbd, problem, per_path, empty_windows, clauses_generated, solutions, clause_time_s })
+        Ok(Config {
+            name: name.to_string(),
+            rgbd,
+            problem,
+            per_path,
+            empty_windows,
+            clauses_generated,
+            solutions,
+            clause_time_s,
+        })
     }
 
     /// The smallest listed cover counter whose greedy deployment gives every path
@@ -358,7 +402,7 @@ impl Placement {
     }
 
     fn validation_sim(&self, prepared: &Prepared, k: usize, run: usize) -> Result<Option<Simulation>> {
-        let path = &self.validation[k];
+        let path = &self.plan.validation[k];
         let poses = pathgen::sample_poses(path);
         let Some(start) = poses.first().copied() else { return Ok(None) };
         let Body::FriWalk(fw) = &self.params.body else { return Ok(None) };
@@ -366,7 +410,7 @@ impl Placement {
             Drive::replay_recorded(path).map_err(|e| Error::Run(format!("validation path {}: {e}", path.id)))?;
         let n = self.params.camera.covariance.matrix();
         let period_ns = (fw.odometry_period_s * 1e9).round() as u64;
-        let use_rgbd = self.configs[self.chosen.0].rgbd;
+        let use_rgbd = self.plan.configs[self.plan.chosen.0].rgbd;
         let robot = RobotConfig {
             name: format!("path{}", path.id),
             body: self.params.body.clone(),
@@ -442,18 +486,31 @@ impl Sink for Collector {
 }
 
 impl Study for Placement {
+    type Params = PlacementParams;
+    type Plan = PlacementPlan;
     type Run = RunRecord;
+
+    fn build(prepared: &Prepared, params: &PlacementParams, plan: Option<PlacementPlan>) -> Result<Self> {
+        match plan {
+            Some(plan) => Self::with_plan(params, plan),
+            None => Self::new(prepared, params),
+        }
+    }
+
+    fn plan(&self) -> &PlacementPlan {
+        &self.plan
+    }
 
     fn run(&self, prepared: &Prepared, run: usize, _threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
         // What the recording shows besides the simulated walk: the candidates, the
         // deployment and (a sample of) the paths it was placed for.
         let shown: Vec<Vec<[f64; 2]>> =
-            self.paths.iter().take(200).map(|p| p.samples.iter().map(|s| s.position()).collect()).collect();
-        extra.overlay(run, "candidates", &self.candidates, &[]);
+            self.plan.paths.iter().take(200).map(|p| p.samples.iter().map(|s| s.position()).collect()).collect();
+        extra.overlay(run, "candidates", &self.plan.candidates, &[]);
         extra.overlay(run, "landmarks", self.landmarks.points(), &[]);
         extra.overlay(run, "placement_paths", &[], &shown);
-        let mut paths = Vec::with_capacity(self.validation.len());
-        for k in 0..self.validation.len() {
+        let mut paths = Vec::with_capacity(self.plan.validation.len());
+        for k in 0..self.plan.validation.len() {
             let Some(mut sim) = self.validation_sim(prepared, k, run)? else {
                 paths.push(Vec::new());
                 continue;
@@ -470,7 +527,7 @@ impl Study for Placement {
             } else {
                 sim.run(run, &mut col)
             }
-            .map_err(|e| Error::Run(format!("run {run}, validation path {}: {e}", self.validation[k].id)))?;
+            .map_err(|e| Error::Run(format!("run {run}, validation path {}: {e}", self.plan.validation[k].id)))?;
             paths.push(col.tracks);
         }
         Ok(RunRecord { paths })
@@ -478,9 +535,9 @@ impl Study for Placement {
 
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {
         let xi = self.params.xi_m;
-        let nc = self.candidates.len();
+        let nc = self.plan.candidates.len();
         let mut configs_json = Vec::new();
-        for c in &self.configs {
+        for c in &self.plan.configs {
             let used = c.problem.used_candidates();
             let sols: Vec<serde_json::Value> = c
                 .solutions
@@ -514,7 +571,7 @@ impl Study for Placement {
             }));
         }
         // Random baseline (thesis Fig. 4.5) on the main configuration.
-        let main = &self.configs[0];
+        let main = &self.plan.configs[0];
         let mut rng = ChaCha8Rng::seed_from_u64(prepared.experiment.seed ^ 0x5eed_fa11);
         let mut random_groups = Vec::new();
         let mut random_json = Vec::new();
@@ -553,17 +610,17 @@ impl Study for Placement {
             );
         }
         let skipped = runs.iter().map(|r| r.paths.iter().filter(|t| t.is_empty()).count()).sum::<usize>();
-        let chosen = &self.configs[self.chosen.0].solutions[self.chosen.1];
+        let chosen = &self.plan.configs[self.plan.chosen.0].solutions[self.plan.chosen.1];
         let metrics = json!({
             "xi_m": xi,
             "u_p_of_N_m": u_p(&self.params.camera.covariance.matrix()),
             "candidates": nc,
-            "paths": self.paths.len(),
-            "validation_paths": self.validation.len(),
+            "paths": self.plan.paths.len(),
+            "validation_paths": self.plan.validation.len(),
             "validation_paths_skipped": skipped,
             "configs": configs_json,
-            "cover_counter_meeting_detection_confidence": self.cover_n,
-            "deployment": {"config": self.configs[self.chosen.0].name, "n": chosen.n, "landmarks": chosen.greedy.len()},
+            "cover_counter_meeting_detection_confidence": self.plan.cover_n,
+            "deployment": {"config": self.plan.configs[self.plan.chosen.0].name, "n": chosen.n, "landmarks": chosen.greedy.len()},
             "random_baseline": random_json,
             "validation": validation_json,
         });
@@ -591,14 +648,15 @@ impl Study for Placement {
         let perr = |name: &str, e: plot::PlotError| Error::Run(format!("plot {name}: {e}"));
         let outlines = prepared.world.outline_polylines();
         let shown: Vec<(String, Vec<[f64; 2]>)> = self
+            .plan
             .paths
             .iter()
             .take(200)
             .map(|p| (String::new(), p.samples.iter().map(|s| s.position()).collect()))
             .collect();
-        for c in &self.configs {
+        for c in &self.plan.configs {
             let s = &c.solutions[0];
-            let chosen_pts: Vec<[f64; 2]> = s.greedy.iter().map(|&i| self.candidates[i as usize]).collect();
+            let chosen_pts: Vec<[f64; 2]> = s.greedy.iter().map(|&i| self.plan.candidates[i as usize]).collect();
             let map = plot::MapPlot {
                 title: format!(
                     "{}: {} candidates, {} landmarks placed (greedy, n = {}, {})",
@@ -611,7 +669,7 @@ impl Study for Placement {
                 outlines: outlines.clone(),
                 paths: shown.clone(),
                 point_sets: vec![
-                    ("candidates".into(), self.candidates.clone(), plot::Marker::Cross),
+                    ("candidates".into(), self.plan.candidates.clone(), plot::Marker::Cross),
                     ("landmarks (greedy)".into(), chosen_pts, plot::Marker::FilledCircle),
                 ],
                 ..Default::default()
@@ -621,6 +679,7 @@ impl Study for Placement {
         }
         if self.params.cover_counters.len() > 1 {
             let series = self
+                .plan
                 .configs
                 .iter()
                 .flat_map(|c| {
@@ -718,8 +777,8 @@ impl Study for Placement {
         // count and machine load (the exact MILP's time limit is the one input that can still
         // change a result: `exact_status` says when it was hit).
         let timings = json!({
-            "path_generation_s": self.path_time_s,
-            "configs": self.configs.iter().map(|c| json!({
+            "path_generation_s": self.plan.path_time_s,
+            "configs": self.plan.configs.iter().map(|c| json!({
                 "name": c.name,
                 "clause_generation_s": c.clause_time_s,
                 "solutions": c.solutions.iter().map(|s| json!({
@@ -733,10 +792,10 @@ impl Study for Placement {
         // Deployment files.
         let mut files = vec![("timings.json".to_string(), timings_text.into_bytes())];
         let mut lcsv = Csv::new(&["config", "n", "index", "x_m", "y_m"]);
-        for c in &self.configs {
+        for c in &self.plan.configs {
             for s in &c.solutions {
                 for &i in &s.greedy {
-                    let p = self.candidates[i as usize];
+                    let p = self.plan.candidates[i as usize];
                     lcsv.row(&[c.name.to_string(), s.n.to_string(), i.to_string(), fmt_f64(p[0]), fmt_f64(p[1])]);
                 }
             }
@@ -746,19 +805,19 @@ impl Study for Placement {
             let mut s = format!(
                 "// Landmarks placed by locus for world '{}' (config {}, n = {}): a RON overlay, one (x, y) per landmark, m.\n(\n    world: \"{}\",\n    landmarks: [\n",
                 prepared.world.name(),
-                self.configs[self.chosen.0].name,
+                self.plan.configs[self.plan.chosen.0].name,
                 chosen.n,
                 prepared.world.name()
             );
             for &i in &chosen.greedy {
-                let p = self.candidates[i as usize];
+                let p = self.plan.candidates[i as usize];
                 s.push_str(&format!("        ({}, {}),\n", fmt_f64(p[0]), fmt_f64(p[1])));
             }
             s.push_str("    ],\n)\n");
             s
         };
         files.push(("landmarks.ron".to_string(), overlay.into_bytes()));
-        for c in &self.configs {
+        for c in &self.plan.configs {
             for s in &c.solutions {
                 files.push((format!("coverage_{}_n{}.lp", c.name, s.n), s.lp_file.clone().into_bytes()));
             }

@@ -9,11 +9,14 @@
 //! 95 % ellipse (0.95 when consistent), and the empirical `Pr[||e|| < lambda]` against the
 //! predicted one.
 
+pub mod params;
+
+pub use params::ConsistencyParams;
+
 use super::{Report, Study};
 use crate::error::{Error, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
-use crate::schema::ConsistencyParams;
 use crate::setup::Prepared;
 use locus_engine::{RobotInfo, RobotSample, SimTime, Sink, Tee};
 use locus_robots::metrics;
@@ -89,11 +92,28 @@ impl Sink for Collector {
     }
 }
 
+/// `locus check`: the simulation builds (robots start in free space, apart, with valid
+/// estimators) without running.
+pub(crate) fn check(prepared: &Prepared) -> Result<Vec<String>> {
+    prepared.simulation(0, 1)?;
+    Ok(Vec::new())
+}
+
 impl Study for Consistency {
+    type Params = ConsistencyParams;
+    type Plan = ();
     type Run = RunRecord;
 
+    fn build(_prepared: &Prepared, params: &ConsistencyParams, _plan: Option<()>) -> Result<Self> {
+        Ok(Self { params: params.clone() })
+    }
+
+    fn plan(&self) -> &() {
+        &()
+    }
+
     fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
-        let mut sim = prepared.simulation(run, threads).map_err(|e| Error::Run(e.to_string()))?;
+        let mut sim = prepared.simulation(run, threads)?;
         let mut collector = Collector { lambda_m: self.params.lambda_m, tracks: Vec::new(), failure: None };
         let report = {
             let mut tee = Tee::new(vec![&mut collector, extra]);

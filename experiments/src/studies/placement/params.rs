@@ -1,0 +1,222 @@
+//! The placement study's parameters as an experiment writes them, and their validation.
+
+use crate::error::InputError;
+use crate::schema::{Experiment, WorldSource, positive};
+use locus_robots::kinematics::Body;
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the placement study.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlacementParams {
+    /// Target uncertainty `xi`, m (thesis: 0.8); must be at least `u_p(N)`.
+    pub xi_m: f64,
+    /// The platform: its odometry model (a FriWalk: `E` and the period `t_s`).
+    pub body: Body,
+    /// The landmark camera (SDA, mount, miss probability, `N`).
+    #[serde(default)]
+    pub camera: locus_sensors::camera::ArucoCamera,
+    /// An RGB-D camera measuring walls (thesis 4.6.1): clause generation propagates with an
+    /// EKF that uses them.
+    #[serde(default)]
+    pub rgbd: Option<locus_sensors::rgbd::RgbdCamera>,
+    /// With `rgbd`, also place without it (thesis Table 4.6's two rows).
+    #[serde(default)]
+    pub compare_without_rgbd: bool,
+    /// Candidate lattice spacing, m (default: from the SDA's inscribed circle, so every
+    /// pose sees a candidate where the floor allows).
+    #[serde(default)]
+    pub candidate_spacing_m: Option<f64>,
+    /// Polygons where no landmark may be placed.
+    #[serde(default)]
+    pub no_landmark_zones: Vec<Vec<[f64; 2]>>,
+    /// The paths the placement must serve.
+    pub paths: PathSet,
+    /// Held-out paths simulated with the chosen deployment (default: none; `Recorded` paths
+    /// hold out their test split automatically).
+    #[serde(default)]
+    pub validation: Option<PathSet>,
+    /// Cover counters n to place for (thesis Table 4.6: 1..7; default [1]).
+    #[serde(default = "default_cover_counters")]
+    pub cover_counters: Vec<u32>,
+    /// With a miss probability: find the smallest n with 1 - zeta(m_i, n) > this for every
+    /// path (thesis (4.8), nu_d).
+    #[serde(default)]
+    pub detection_confidence: Option<f64>,
+    /// Time limit of the exact MILP per cover counter, s (default 10).
+    #[serde(default = "default_exact_time_limit_s")]
+    pub exact_time_limit_s: f64,
+    /// Random-deployment densities (fractions of the candidates) for the baseline of thesis
+    /// Fig. 4.5.
+    #[serde(default)]
+    pub random_fractions: Vec<f64>,
+    /// Random deployments per density (default 50).
+    #[serde(default = "default_random_repeats")]
+    pub random_repeats: usize,
+}
+
+fn default_cover_counters() -> Vec<u32> {
+    vec![1]
+}
+fn default_exact_time_limit_s() -> f64 {
+    10.0
+}
+fn default_random_repeats() -> usize {
+    50
+}
+
+/// Where a placement study's paths come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PathSet {
+    /// Planner paths between random points of two different rooms (thesis 4.4.1).
+    Planner {
+        /// Number of paths.
+        count: usize,
+        /// Cruise speed, m/s (default 1.0).
+        #[serde(default = "default_walk_mps")]
+        speed_mps: f64,
+        /// Seed offset from the experiment seed (validation sets use another one).
+        #[serde(default)]
+        seed_offset: u64,
+    },
+    /// Straight paths along a corridor room, both directions, uniformly spaced (thesis 4.6.3).
+    Corridor {
+        /// Number of paths.
+        count: usize,
+        /// The corridor room of the world (default "corridor").
+        #[serde(default = "default_corridor_room")]
+        room: String,
+        /// Distance kept from the walls and the ends, m (default 0.5).
+        #[serde(default = "default_margin_m")]
+        margin_m: f64,
+        /// Cruise speed, m/s (default 1.0).
+        #[serde(default = "default_walk_mps")]
+        speed_mps: f64,
+    },
+    /// Social-force pedestrians walking the corridor in both directions (thesis 4.4).
+    SocialForce {
+        /// Number of paths.
+        count: usize,
+        /// The corridor room (default "corridor").
+        #[serde(default = "default_corridor_room")]
+        room: String,
+        /// Seed offset from the experiment seed.
+        #[serde(default)]
+        seed_offset: u64,
+    },
+    /// The world's recorded paths (an EWAP dataset), split into `train` paths to place for
+    /// and the rest held out for validation (thesis 4.4.2: 288 and 72).
+    Recorded {
+        /// Paths to place for; the others are the validation set.
+        train: usize,
+    },
+}
+
+fn default_walk_mps() -> f64 {
+    1.0
+}
+fn default_corridor_room() -> String {
+    "corridor".into()
+}
+fn default_margin_m() -> f64 {
+    0.5
+}
+
+impl PlacementParams {
+    /// Checks every value that does not need the world; `exp` is the experiment around it.
+    pub(crate) fn validate(&self, exp: &Experiment) -> Result<(), InputError> {
+        let p = self;
+        positive("study.xi_m", p.xi_m)?;
+        p.body.validate().map_err(|e| InputError::field(format!("study.body.{}", e.field), e.message))?;
+        if !matches!(p.body, Body::FriWalk(_)) {
+            return Err(InputError::field(
+                "study.body",
+                "the placement study models the FriWalk (thesis 4.1.2): use `FriWalk(...)`",
+            ));
+        }
+        p.camera.validate().map_err(|e| InputError::field(format!("study.camera.{}", e.field), e.message))?;
+        if let Some(r) = &p.rgbd {
+            r.validate().map_err(|e| InputError::field(format!("study.rgbd.{}", e.field), e.message))?;
+        }
+        if p.compare_without_rgbd && p.rgbd.is_none() {
+            return Err(InputError::field("study.compare_without_rgbd", "needs an `rgbd` camera to compare against"));
+        }
+        let up_n = locus_robots::metrics::u_p(&p.camera.covariance.matrix());
+        if p.xi_m < up_n {
+            return Err(InputError::field(
+                "study.xi_m",
+                format!(
+                    "must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a landmark fix, got {}",
+                    p.xi_m
+                ),
+            ));
+        }
+        if let Some(s) = p.candidate_spacing_m {
+            positive("study.candidate_spacing_m", s)?;
+            if s < 0.05 {
+                return Err(InputError::field(
+                    "study.candidate_spacing_m",
+                    format!("must be at least 0.05 m, got {s}"),
+                ));
+            }
+        }
+        for (i, z) in p.no_landmark_zones.iter().enumerate() {
+            if z.len() < 3 || z.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(InputError::field(
+                    format!("study.no_landmark_zones[{i}]"),
+                    "must be a polygon of at least 3 finite points",
+                ));
+            }
+        }
+        let check_set = |field: &str, set: &PathSet| -> Result<(), InputError> {
+            let count = match set {
+                PathSet::Planner { count, speed_mps, .. } | PathSet::Corridor { count, speed_mps, .. } => {
+                    positive(&format!("{field}.speed_mps"), *speed_mps)?;
+                    *count
+                }
+                PathSet::SocialForce { count, .. } => *count,
+                PathSet::Recorded { train } => {
+                    if !matches!(exp.world, WorldSource::Ewap(_)) {
+                        return Err(InputError::field(field, "Recorded paths need `world: Ewap(\"<dataset dir>\")`"));
+                    }
+                    *train
+                }
+            };
+            if count == 0 {
+                return Err(InputError::field(field, "the path set is empty: count must be at least 1"));
+            }
+            if count > 100_000 {
+                return Err(InputError::field(field, format!("at most 100000 paths, got {count}")));
+            }
+            Ok(())
+        };
+        check_set("study.paths", &p.paths)?;
+        if let Some(v) = &p.validation {
+            check_set("study.validation", v)?;
+        }
+        if p.cover_counters.is_empty() || p.cover_counters.iter().any(|n| *n == 0 || *n > 100) {
+            return Err(InputError::field("study.cover_counters", "must list counters between 1 and 100"));
+        }
+        if let Some(c) = p.detection_confidence
+            && !(c > 0.0 && c < 1.0)
+        {
+            return Err(InputError::field("study.detection_confidence", format!("must be in (0, 1), got {c}")));
+        }
+        positive("study.exact_time_limit_s", p.exact_time_limit_s)?;
+        if p.exact_time_limit_s > 3600.0 {
+            return Err(InputError::field("study.exact_time_limit_s", "must be at most 3600 s"));
+        }
+        for (i, f) in p.random_fractions.iter().enumerate() {
+            if !(*f > 0.0 && *f <= 1.0) {
+                return Err(InputError::field(
+                    format!("study.random_fractions[{i}]"),
+                    format!("must be in (0, 1], got {f}"),
+                ));
+            }
+        }
+        if p.random_repeats == 0 || p.random_repeats > 10_000 {
+            return Err(InputError::field("study.random_repeats", "must be between 1 and 10000"));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,207 @@
+//! The tracking study's parameters as an experiment writes them, and their validation.
+
+use crate::error::InputError;
+use crate::schema::{AccessSpec, Experiment, MAX_FLEET, backoff_ms, check_file_name, non_negative, positive};
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the tracking study.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingParams {
+    /// Radius of the scored guarantee `Pr[||e_xy|| < lambda]`, m.
+    pub lambda_m: f64,
+    /// Its required probability, in (0, 1).
+    pub psi: f64,
+    /// The trigger policies compared (each on the same odometry noise).
+    pub policies: Vec<PolicySpec>,
+    /// Variations of the setup, each run with every policy (default: one, `base`).
+    #[serde(default)]
+    pub variants: Vec<VariantSpec>,
+    /// Runs (the first ones) whose pseudo-frequencies set a `Matched` policy's rate
+    /// (default 10).
+    #[serde(default = "default_calibration_runs")]
+    pub calibration_runs: usize,
+    /// Grid spacing of fleets made by `fleet_size`, m (default 0.8).
+    #[serde(default = "default_fleet_spacing_m")]
+    pub fleet_spacing_m: f64,
+}
+
+fn default_calibration_runs() -> usize {
+    10
+}
+fn default_fleet_spacing_m() -> f64 {
+    0.8
+}
+
+/// A named trigger policy.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySpec {
+    /// Name in outputs.
+    pub name: String,
+    /// The trigger.
+    pub trigger: PolicyTrigger,
+}
+
+/// A policy's trigger.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PolicyTrigger {
+    /// A fixed rate.
+    Periodic {
+        /// Hz.
+        f_hz: f64,
+    },
+    /// The thesis's adaptive trigger (6.13).
+    Guarantee {
+        /// m.
+        lambda_m: f64,
+        /// In (0, 1).
+        psi: f64,
+    },
+    /// The eigenvalue trigger of thesis ref. [49].
+    Eigen {
+        /// m.
+        lambda_m: f64,
+        /// In (0, 1).
+        psi: f64,
+    },
+    /// Periodic at a statistic of another policy's pseudo-frequencies (in the same variant,
+    /// over the calibration runs): thesis Fig. 6.8's periodic rates.
+    Matched {
+        /// The adaptive policy it is matched to.
+        policy: String,
+        /// Which statistic.
+        statistic: Statistic,
+    },
+}
+
+impl PolicyTrigger {
+    /// The robots' trigger of a policy with its own parameters; `None` for `Matched`, whose
+    /// rate comes from another policy's runs.
+    pub fn fixed(&self) -> Option<locus_robots::TriggerSpec> {
+        use locus_robots::TriggerSpec;
+        match *self {
+            PolicyTrigger::Periodic { f_hz } => Some(TriggerSpec::Periodic { f_hz }),
+            PolicyTrigger::Guarantee { lambda_m, psi } => Some(TriggerSpec::Guarantee { lambda_m, psi }),
+            PolicyTrigger::Eigen { lambda_m, psi } => Some(TriggerSpec::Eigen { lambda_m, psi }),
+            PolicyTrigger::Matched { .. } => None,
+        }
+    }
+}
+
+/// A statistic of pseudo-frequencies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Statistic {
+    /// The smallest.
+    Min,
+    /// The mean.
+    Mean,
+    /// The largest.
+    Max,
+}
+
+/// A variation of the experiment's setup; unset fields keep the experiment's values.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantSpec {
+    /// Name in outputs.
+    pub name: String,
+    /// Both wheels' `k`, m^1/2 (unicycles).
+    #[serde(default)]
+    pub k_sqrt_m: Option<f64>,
+    /// Range variance `nu`, m^2 (radio and filter).
+    #[serde(default)]
+    pub range_variance_m2: Option<f64>,
+    /// The drives' (peak) speed, m/s.
+    #[serde(default)]
+    pub speed_mps: Option<f64>,
+    /// Replace the robots by this many copies of the first one, on a grid around its start.
+    #[serde(default)]
+    pub fleet_size: Option<usize>,
+    /// Channel access.
+    #[serde(default)]
+    pub access: Option<AccessSpec>,
+    /// Ranging scheme.
+    #[serde(default)]
+    pub twr: Option<locus_sensors::uwb::TwrScheme>,
+    /// Retry backoff base after an empty round, ms (see `radio.retry_backoff_ms`).
+    #[serde(default)]
+    pub retry_backoff_ms: Option<f64>,
+}
+
+impl TrackingParams {
+    /// Checks every value that does not need the world; `exp` is the experiment around it.
+    pub(crate) fn validate(&self, exp: &Experiment) -> Result<(), InputError> {
+        let p = self;
+        if exp.radio.is_none() {
+            return Err(InputError::field("study", "the tracking study needs a `radio: (...)` section"));
+        }
+        positive("study.lambda_m", p.lambda_m)?;
+        if !(p.psi > 0.0 && p.psi < 1.0) {
+            return Err(InputError::field("study.psi", format!("must be in (0, 1), got {}", p.psi)));
+        }
+        positive("study.fleet_spacing_m", p.fleet_spacing_m)?;
+        if p.calibration_runs == 0 {
+            return Err(InputError::field("study.calibration_runs", "must be at least 1"));
+        }
+        if p.policies.is_empty() {
+            return Err(InputError::field("study.policies", "must list at least one policy"));
+        }
+        for (i, pol) in p.policies.iter().enumerate() {
+            let f = |s: &str| format!("study.policies[{i}].{s}");
+            check_file_name(&f("name"), &pol.name)?;
+            if p.policies[..i].iter().any(|o| o.name == pol.name) {
+                return Err(InputError::field(f("name"), format!("policy name {:?} is used twice", pol.name)));
+            }
+            if let PolicyTrigger::Matched { policy, .. } = &pol.trigger {
+                match p.policies.iter().find(|o| &o.name == policy) {
+                    Some(o) if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
+                    }
+                    Some(_) => {
+                        return Err(InputError::field(
+                            f("trigger.policy"),
+                            format!(
+                                "policy {policy:?} has a fixed rate; match an adaptive (Guarantee or Eigen) policy"
+                            ),
+                        ));
+                    }
+                    None => {
+                        return Err(InputError::field(f("trigger.policy"), format!("no policy is named {policy:?}")));
+                    }
+                }
+                continue;
+            }
+            if let Some(spec) = pol.trigger.fixed() {
+                spec.validate().map_err(|e| InputError::field(f(&format!("trigger.{}", e.field)), e.message))?;
+            }
+        }
+        for (i, v) in p.variants.iter().enumerate() {
+            let f = |s: &str| format!("study.variants[{i}].{s}");
+            check_file_name(&f("name"), &v.name)?;
+            if p.variants[..i].iter().any(|o| o.name == v.name) {
+                return Err(InputError::field(f("name"), format!("variant name {:?} is used twice", v.name)));
+            }
+            if let Some(k) = v.k_sqrt_m {
+                non_negative(&f("k_sqrt_m"), k)?;
+            }
+            if let Some(nu) = v.range_variance_m2 {
+                non_negative(&f("range_variance_m2"), nu)?;
+            }
+            if let Some(s) = v.speed_mps {
+                positive(&f("speed_mps"), s)?;
+            }
+            if let Some(n) = v.fleet_size
+                && !(1..=MAX_FLEET).contains(&n)
+            {
+                return Err(InputError::field(f("fleet_size"), format!("must be between 1 and {MAX_FLEET}, got {n}")));
+            }
+            if let Some(a) = &v.access {
+                a.validate(&f("access"))?;
+            }
+            if let Some(ms) = v.retry_backoff_ms {
+                backoff_ms(&f("retry_backoff_ms"), ms)?;
+            }
+        }
+        Ok(())
+    }
+}
