@@ -154,3 +154,148 @@ impl RobotCore {
         Ok(before)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::stream_for;
+    use locus_robots::estimators::EstimatorSpec;
+    use locus_robots::kinematics::Unicycle;
+    use locus_sensors::{PoseFix, RangeToPoints};
+    use nalgebra::{Matrix3, Vector3};
+
+    const MS: u64 = 1_000_000;
+
+    /// A noisy unicycle (k = 0.01 m^1/2, so every reading differs from the truth and from the
+    /// reading before) with an NBE and an EKF, at the origin.
+    fn core() -> RobotCore {
+        let body = Body::Unicycle(Unicycle {
+            wheel_radius_left_m: 0.1,
+            wheel_radius_right_m: 0.1,
+            track_width_m: 0.4,
+            k_left_sqrt_m: 0.01,
+            k_right_sqrt_m: 0.01,
+            encoder_ticks_per_rev: None,
+        });
+        let start = Pose::new(0.0, 0.0, 0.0);
+        let cov = Matrix3::from_diagonal(&Vector3::new(1e-2, 1e-2, 1e-3));
+        let estimators = [EstimatorSpec::Nbe, EstimatorSpec::Ekf]
+            .iter()
+            .map(|s| Estimator::new(s, &start, &cov).expect("valid estimator"))
+            .collect();
+        RobotCore::new(RobotParts {
+            name: "r".into(),
+            body,
+            drive: Drive::straight(&start, 1.0, None).expect("valid drive"),
+            estimators,
+            odometry_rng: stream_for(1, 0, 0, "odometry"),
+            control_rng: stream_for(1, 0, 0, "control"),
+            start,
+            odometry_period_ns: 10 * MS,
+            control_period_ns: 10 * MS,
+        })
+    }
+
+    /// The pose a robot driving along +x at 1 m/s has at `ms`.
+    fn along_x(ms: u64) -> Pose {
+        Pose::new(ms as f64 * 1e-3, 0.0, 0.0)
+    }
+
+    fn pose_fix() -> PoseFix {
+        PoseFix { covariance: Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, 1e-4)) }
+    }
+
+    #[test]
+    fn a_scheduled_sample_after_a_fusion_at_that_instant_keeps_the_last_scheduled_reading() {
+        let mut r = core();
+        let first = r.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap().expect("a reading");
+        assert_eq!(r.last_encoder_reading(), Some(first));
+        // A fusion at 20 ms brings the estimators there with an unscheduled sample.
+        r.bring_to(along_x(20), SimTime(20 * MS)).unwrap();
+        let brought = r.snapshot();
+        // The scheduled sample at 20 ms spans zero time: no second prediction, and the reading
+        // processes see is still the one of 10 ms (the unscheduled one is not a schedule's).
+        let got = r.encoder_sample(along_x(20), SimTime(20 * MS)).unwrap();
+        assert_eq!(got, Some(first));
+        assert_eq!(r.last_encoder_reading(), Some(first));
+        assert_eq!(r.snapshot(), brought);
+
+        // No noise was drawn for it either: the next sample equals that of a twin that never
+        // took the zero-span sample.
+        let mut twin = core();
+        twin.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        twin.bring_to(along_x(20), SimTime(20 * MS)).unwrap();
+        let next = r.encoder_sample(along_x(30), SimTime(30 * MS)).unwrap();
+        assert_eq!(next, twin.encoder_sample(along_x(30), SimTime(30 * MS)).unwrap());
+        assert_ne!(next, Some(first), "a fresh reading after the zero-span sample");
+        assert_eq!(r.snapshot(), twin.snapshot());
+    }
+
+    #[test]
+    fn a_fusion_before_the_first_scheduled_sample_leaves_no_reading() {
+        let mut r = core();
+        r.fuse(along_x(5), SimTime(5 * MS), &pose_fix(), &DVector::from_vec(vec![0.0, 0.0, 0.0]), false).unwrap();
+        assert_eq!(r.encoder_sample(along_x(5), SimTime(5 * MS)).unwrap(), None);
+        assert_eq!(r.last_encoder_reading(), None);
+    }
+
+    #[test]
+    fn bring_to_is_a_no_op_unless_the_estimators_are_behind() {
+        let mut r = core();
+        r.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        let at_10 = r.snapshot();
+        // At or before the last sample, even with another pose: nothing changes.
+        r.bring_to(Pose::new(5.0, 5.0, 1.0), SimTime(10 * MS)).unwrap();
+        r.bring_to(Pose::new(5.0, 5.0, 1.0), SimTime(3 * MS)).unwrap();
+        assert_eq!(r.snapshot(), at_10);
+        // The motion of the next sample is measured from the last real one (10 ms at x = 0.01).
+        let mut twin = core();
+        twin.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        assert_eq!(
+            r.encoder_sample(along_x(20), SimTime(20 * MS)).unwrap(),
+            twin.encoder_sample(along_x(20), SimTime(20 * MS)).unwrap()
+        );
+        // Behind: it predicts.
+        r.bring_to(along_x(25), SimTime(25 * MS)).unwrap();
+        assert_ne!(r.snapshot(), twin.snapshot());
+    }
+
+    #[test]
+    fn fuse_snapshots_the_beliefs_before_the_update_only_when_asked() {
+        let z = DVector::from_vec(vec![0.05, -0.02, 0.01]);
+        let mut r = core();
+        r.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        assert_eq!(r.fuse(along_x(10), SimTime(10 * MS), &pose_fix(), &z, false).unwrap(), None);
+
+        let mut r = core();
+        r.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        // The snapshot is taken after bringing the estimators to 20 ms, before the update.
+        let mut brought = core();
+        brought.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        brought.bring_to(along_x(20), SimTime(20 * MS)).unwrap();
+        let before = r.fuse(along_x(20), SimTime(20 * MS), &pose_fix(), &z, true).unwrap().expect("asked for");
+        assert_eq!(before, brought.snapshot());
+        assert_eq!(before.len(), 2);
+        let after = r.snapshot();
+        assert_ne!(after[1], before[1], "the EKF fused the fix");
+        // The NBE resets to a pose fix.
+        assert_eq!(after[0].pose, Pose::new(0.05, -0.02, 0.01));
+    }
+
+    #[test]
+    fn an_estimator_failure_names_the_estimator_that_failed() {
+        let mut r = core();
+        r.encoder_sample(along_x(10), SimTime(10 * MS)).unwrap();
+        // The NBE ignores ranges; the EKF refuses a non-finite one: the failure is the EKF's,
+        // the second estimator, not the first.
+        let ranges = RangeToPoints { points: vec![[1.0, 1.0]], variances_m2: vec![0.01] };
+        let (label, err) =
+            r.fuse(along_x(10), SimTime(10 * MS), &ranges, &DVector::from_vec(vec![f64::NAN]), false).unwrap_err();
+        assert_eq!(label, "ekf");
+        assert!(matches!(err, EstimatorError::InvalidInput { stage: "update", .. }), "{err:?}");
+        // A non-finite truth makes the encoder reading non-finite: the first estimator to
+        // predict with it (the NBE) fails.
+        let (label, _) = r.encoder_sample(Pose::new(f64::NAN, 0.0, 0.0), SimTime(20 * MS)).unwrap_err();
+        assert_eq!(label, "nbe");
+    }
+}
