@@ -274,3 +274,132 @@ impl Sink for Tee<'_> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One event of every kind.
+    fn every_kind() -> Vec<EventKind> {
+        let truth = Pose::new(1.0, 2.0, 0.5);
+        vec![
+            EventKind::Contact { other_robot: Some(3) },
+            EventKind::DriveFinished,
+            EventKind::RangingRequested,
+            EventKind::Ranging { anchor: 1, anchor_position: [0.0, 0.0], tag_position: [1.0, 2.0], range_m: None },
+            EventKind::LandmarkDetected { landmark: 7, truth, before: Vec::new() },
+            EventKind::RangingDone { requested: SimTime(5), asked: 4, ranges: 0, truth, before: Vec::new() },
+        ]
+    }
+
+    /// Records what it is sent.
+    struct Recorder {
+        wants: Interests,
+        events: Vec<(SimTime, SimEvent)>,
+        samples: Vec<(SimTime, usize)>,
+        ended: Vec<(usize, SimTime)>,
+    }
+
+    impl Recorder {
+        fn new(events: EventMask, planned_paths: bool) -> Self {
+            Self {
+                wants: Interests { planned_paths, events },
+                events: Vec::new(),
+                samples: Vec::new(),
+                ended: Vec::new(),
+            }
+        }
+        fn kinds(&self) -> Vec<EventMask> {
+            self.events.iter().map(|(_, e)| e.kind.mask()).collect()
+        }
+    }
+
+    impl Sink for Recorder {
+        fn interests(&self) -> Interests {
+            self.wants
+        }
+        fn sample(&mut self, t: SimTime, s: &RobotSample<'_>) {
+            self.samples.push((t, s.robot));
+        }
+        fn event(&mut self, t: SimTime, e: &SimEvent) {
+            self.events.push((t, e.clone()));
+        }
+        fn end_run(&mut self, run: usize, t: SimTime) {
+            self.ended.push((run, t));
+        }
+    }
+
+    #[test]
+    fn every_kind_has_its_own_bit() {
+        let masks: Vec<EventMask> = every_kind().iter().map(EventKind::mask).collect();
+        for (i, a) in masks.iter().enumerate() {
+            assert!(EventMask::ALL.contains(*a));
+            assert!(!EventMask::NONE.contains(*a));
+            for (j, b) in masks.iter().enumerate() {
+                assert_eq!(a.contains(*b), i == j, "kinds {i} and {j}");
+            }
+        }
+        let two = EventMask::CONTACT.union(EventMask::RANGING_DONE);
+        assert!(two.contains(EventMask::CONTACT) && two.contains(EventMask::RANGING_DONE));
+        assert!(!two.contains(EventMask::RANGING) && !two.contains(EventMask::ALL));
+    }
+
+    #[test]
+    fn tee_sends_each_kind_only_to_the_sinks_that_want_it() {
+        let mut contacts = Recorder::new(EventMask::CONTACT, false);
+        let mut radio = Recorder::new(EventMask::RANGING_DONE.union(EventMask::RANGING), true);
+        let mut nothing = Recorder::new(EventMask::NONE, false);
+        let mut default = Recorder { wants: Interests::default(), ..Recorder::new(EventMask::NONE, false) };
+        {
+            // What the engine asks a tee for is the union of its sinks' interests.
+            let radio_kinds = EventMask::RANGING_DONE.union(EventMask::RANGING);
+            let part = Tee::new(vec![&mut contacts, &mut radio, &mut nothing]);
+            let want = Interests { planned_paths: true, events: EventMask::CONTACT.union(radio_kinds) };
+            assert_eq!(part.interests(), want);
+            drop(part);
+            let mut tee = Tee::new(vec![&mut contacts, &mut radio, &mut nothing, &mut default]);
+            assert_eq!(tee.interests(), Interests { planned_paths: true, events: EventMask::ALL });
+            for (k, kind) in every_kind().into_iter().enumerate() {
+                tee.event(SimTime(k as u64), &SimEvent { robot: k, kind });
+            }
+            let estimates = [];
+            let s = RobotSample {
+                robot: 2,
+                true_pose: Pose::new(0.0, 0.0, 0.0),
+                estimates: &estimates,
+                command_v_mps: 0.0,
+                command_omega_radps: 0.0,
+            };
+            tee.sample(SimTime(9), &s);
+            tee.end_run(4, SimTime(10));
+        }
+        assert_eq!(contacts.kinds(), vec![EventMask::CONTACT]);
+        assert_eq!(
+            contacts.events[0],
+            (SimTime(0), SimEvent { robot: 0, kind: EventKind::Contact { other_robot: Some(3) } })
+        );
+        assert_eq!(radio.kinds(), vec![EventMask::RANGING, EventMask::RANGING_DONE]);
+        assert_eq!((radio.events[0].0, radio.events[1].0), (SimTime(3), SimTime(5)));
+        assert!(nothing.events.is_empty());
+        assert_eq!(default.kinds(), every_kind().iter().map(EventKind::mask).collect::<Vec<_>>());
+        // Interests filter events only: samples and the end of the run reach every sink.
+        for r in [&contacts, &radio, &nothing, &default] {
+            assert_eq!(r.samples, vec![(SimTime(9), 2)]);
+            assert_eq!(r.ended, vec![(4, SimTime(10))]);
+        }
+    }
+
+    #[test]
+    fn default_interests_are_every_event_without_paths_and_the_null_sink_wants_nothing() {
+        struct Plain;
+        impl Sink for Plain {}
+        assert_eq!(Plain.interests(), Interests::EVENTS);
+        assert_eq!(Interests::EVENTS, Interests { planned_paths: false, events: EventMask::ALL });
+        assert_eq!(NullSink.interests(), Interests::NONE);
+        assert!(!NullSink.interests().wants(EventMask::CONTACT));
+        let mut a = NullSink;
+        let mut b = NullSink;
+        assert_eq!(Tee::new(vec![&mut a, &mut b]).interests(), Interests::NONE);
+        assert_eq!(Tee::new(Vec::new()).interests(), Interests::NONE);
+    }
+}
