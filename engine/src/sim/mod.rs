@@ -10,6 +10,8 @@ pub mod config;
 pub(crate) mod parallel;
 pub mod robot;
 mod start;
+#[cfg(test)]
+mod tests;
 
 use crate::physics::Physics;
 use crate::process::uwb::RadioReport;

@@ -1,0 +1,277 @@
+//! The core loop's contracts: the order of the phases at one instant, reproducibility across
+//! seeds and thread counts, what reaches a sink given its [`Interests`], the estimator
+//! snapshots of fix events, and the control seam.
+
+use super::*;
+use crate::process::CameraConfig;
+use crate::process::uwb::{Access, RadioConfig, TagConfig};
+use crate::telemetry::{EstimateSample, EventMask};
+use locus_robots::drives::{Drive, SpeedLimits};
+use locus_robots::estimators::EstimatorSpec;
+use locus_robots::kinematics::{Body, Unicycle};
+use locus_robots::triggers::TriggerSpec;
+use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
+use locus_sensors::uwb::{DataRate, EnergyModel, Phy, Prf, RangeErrorModel, TwrScheme};
+use locus_worlds::map::{Bounds, Wall, WorldMap};
+use nalgebra::{Matrix3, Vector3};
+
+const MS: u64 = 1_000_000;
+
+fn unicycle(k: f64, track_width_m: f64) -> Body {
+    Body::Unicycle(Unicycle {
+        wheel_radius_left_m: 0.1,
+        wheel_radius_right_m: 0.1,
+        track_width_m,
+        k_left_sqrt_m: k,
+        k_right_sqrt_m: k,
+        encoder_ticks_per_rev: None,
+    })
+}
+
+/// A box of inner half-sizes `hx` x `hy` m with 0.2 m walls.
+fn arena(hx: f64, hy: f64) -> Arc<World> {
+    let walls = vec![
+        Wall { a: [-hx - 0.1, -hy], b: [-hx - 0.1, hy], thickness_m: 0.2 },
+        Wall { a: [hx + 0.1, -hy], b: [hx + 0.1, hy], thickness_m: 0.2 },
+        Wall { a: [-hx - 0.2, -hy - 0.1], b: [hx + 0.2, -hy - 0.1], thickness_m: 0.2 },
+        Wall { a: [-hx - 0.2, hy + 0.1], b: [hx + 0.2, hy + 0.1], thickness_m: 0.2 },
+    ];
+    let map = WorldMap {
+        name: "core_test_arena".into(),
+        bounds: Bounds { min: [-hx - 0.2, -hy - 0.2], max: [hx + 0.2, hy + 0.2] },
+        walls,
+        obstacles: vec![],
+        anchors: vec![],
+        rooms: vec![],
+    };
+    Arc::new(World::from_map(map).expect("valid test map"))
+}
+
+/// A camera that sees landmarks on a 1 m grid over the box: one is in view wherever the robot
+/// is, so it detects (and fuses a fix) at every encoder sample unless it misses.
+fn camera(hx: f64, hy: f64, miss_probability: f64) -> CameraConfig {
+    let mut points = Vec::new();
+    for i in 0..(2.0 * hx) as usize {
+        for j in 0..(2.0 * hy) as usize {
+            points.push([-hx + 0.5 + i as f64, -hy + 0.5 + j as f64]);
+        }
+    }
+    CameraConfig {
+        aruco: ArucoCamera { miss_probability, ..ArucoCamera::table_4_2() },
+        landmarks: Arc::new(LandmarkIndex::new(&points, 2.0)),
+        rgbd: None,
+    }
+}
+
+/// An EKF and a UKF on a 0.4 m unicycle with encoders, controller at 100 Hz.
+fn robot(name: &str, start: Pose, drive: Drive, k: f64) -> RobotConfig {
+    let mut r = RobotConfig::new(name, unicycle(k, 0.4), start, drive);
+    r.estimators = vec![EstimatorSpec::Ekf, EstimatorSpec::ukf_default()];
+    r
+}
+
+fn sim(world: &Arc<World>, robots: Vec<RobotConfig>, cfg: SimConfig) -> Simulation {
+    Simulation::new(world.clone(), robots, cfg).expect("valid simulation")
+}
+
+fn cfg(duration_ns: u64) -> SimConfig {
+    SimConfig { duration_ns, log_period_ns: 10 * MS, ..SimConfig::default() }
+}
+
+fn kind_name(kind: &EventKind) -> &'static str {
+    match kind {
+        EventKind::Contact { .. } => "contact",
+        EventKind::DriveFinished => "finished",
+        EventKind::RangingRequested => "requested",
+        EventKind::Ranging { .. } => "ranging",
+        EventKind::LandmarkDetected { .. } => "landmark",
+        EventKind::RangingDone { .. } => "done",
+    }
+}
+
+/// One call a sink got.
+#[derive(Clone, Debug, PartialEq)]
+enum Call {
+    Event(SimEvent),
+    Sample { robot: usize, truth: Pose, estimates: Vec<EstimateSample>, command: (f64, f64) },
+    End,
+}
+
+/// Records every call, in order, with the interests it is built with.
+struct Recorder {
+    wants: Interests,
+    begun: Vec<Vec<RobotInfo>>,
+    calls: Vec<(SimTime, Call)>,
+}
+
+impl Recorder {
+    fn new(wants: Interests) -> Self {
+        Self { wants, begun: Vec::new(), calls: Vec::new() }
+    }
+    fn wanting(events: EventMask) -> Self {
+        Self::new(Interests { planned_paths: false, events })
+    }
+    fn events(&self) -> impl Iterator<Item = (SimTime, &SimEvent)> {
+        self.calls.iter().filter_map(|(t, c)| if let Call::Event(e) = c { Some((*t, e)) } else { None })
+    }
+    fn samples(&self, robot: usize) -> Vec<(SimTime, &Call)> {
+        self.calls
+            .iter()
+            .filter(|(_, c)| matches!(c, Call::Sample { robot: r, .. } if *r == robot))
+            .map(|(t, c)| (*t, c))
+            .collect()
+    }
+    /// Bitwise fingerprint (`Debug` prints the shortest round-trip form of every float).
+    fn fingerprint(&self) -> String {
+        format!("{:?}", self.calls)
+    }
+}
+
+impl Sink for Recorder {
+    fn interests(&self) -> Interests {
+        self.wants
+    }
+    fn begin_run(&mut self, _run: usize, _world: &World, robots: &[RobotInfo]) {
+        self.begun.push(robots.to_vec());
+    }
+    fn sample(&mut self, t: SimTime, s: &RobotSample<'_>) {
+        let command = (s.command_v_mps, s.command_omega_radps);
+        self.calls
+            .push((t, Call::Sample { robot: s.robot, truth: s.true_pose, estimates: s.estimates.to_vec(), command }));
+    }
+    fn event(&mut self, t: SimTime, e: &SimEvent) {
+        assert!(self.wants.wants(e.kind.mask()), "sent an event of a kind it did not ask for: {e:?}");
+        self.calls.push((t, Call::Event(e.clone())));
+    }
+    fn end_run(&mut self, _run: usize, t: SimTime) {
+        self.calls.push((t, Call::End));
+    }
+}
+
+/// Robot 0 drives at 1 m/s into the east wall; robot 1, far from it, carries a camera and
+/// drives at 0.5 m/s for `length_m` (unbounded when `None`).
+fn wall_and_camera(length_m: Option<f64>, duration_ns: u64) -> Simulation {
+    let world = arena(10.0, 10.0);
+    let a = Pose::new(5.0, 0.0, 0.0);
+    let b = Pose::new(-5.0, -5.0, std::f64::consts::FRAC_PI_2);
+    let mut rb = robot("b", b, Drive::straight(&b, 0.5, length_m).unwrap(), 0.004);
+    rb.sensors.camera = Some(camera(10.0, 10.0, 0.0));
+    sim(&world, vec![robot("a", a, Drive::straight(&a, 1.0, None).unwrap(), 0.004), rb], cfg(duration_ns))
+}
+
+#[test]
+fn one_instant_runs_physics_then_sensors_then_control_then_log_then_end() {
+    // Find the tick at which robot 0's contact with the wall starts.
+    let mut probe = wall_and_camera(None, 10_000 * MS);
+    let mut contacts = Recorder::wanting(EventMask::CONTACT);
+    probe.run(0, &mut contacts).unwrap();
+    let (tc, _) = contacts.events().find(|(_, e)| e.robot == 0).expect("robot 0 reaches the wall");
+    // The same run with robot 1's drive ending at that tick (0.5 m/s, so the length is exact)
+    // and the run ending there: everything before tc is unchanged.
+    let length_m = 0.5 * tc.as_secs_f64();
+    let mut s = wall_and_camera(Some(length_m), tc.as_nanos());
+    let mut rec = Recorder::new(Interests::EVENTS);
+    s.run(0, &mut rec).unwrap();
+
+    let at_tc: Vec<&Call> = rec.calls.iter().filter(|(t, _)| *t == tc).map(|(_, c)| c).collect();
+    let order: Vec<String> = at_tc
+        .iter()
+        .map(|c| match c {
+            Call::Event(e) => format!("{} {}", kind_name(&e.kind), e.robot),
+            Call::Sample { robot, .. } => format!("sample {robot}"),
+            Call::End => "end".into(),
+        })
+        .collect();
+    // Physics (contact), sensor (the camera at the encoder sample), control (the drive
+    // finishing), log (every robot's sample, taken at the end time) and the end, last.
+    assert_eq!(order, ["contact 0", "landmark 1", "finished 1", "sample 0", "sample 1", "end"]);
+    assert_eq!(rec.calls.last().map(|c| c.0), Some(tc));
+
+    // The camera read the truth after the physics step of tc (robot 1 is still moving then).
+    let Some(Call::Event(SimEvent { kind: EventKind::LandmarkDetected { truth, .. }, .. })) = at_tc.get(1) else {
+        unreachable!()
+    };
+    let Some(Call::Sample { truth: sampled, command, .. }) = at_tc.get(4) else { unreachable!() };
+    assert_eq!(truth, sampled);
+    let samples = rec.samples(1);
+    let Some((_, Call::Sample { truth: before, command: previous_command, .. })) = samples.iter().rev().nth(1) else {
+        unreachable!()
+    };
+    assert_ne!(before, sampled, "robot 1 moved during the last tick");
+    // The sample reports the command control computed at that instant: 0 once finished, and
+    // the drive's speed at t = 0 (control runs before the first sample).
+    assert_eq!((*previous_command, *command), ((0.5, 0.0), (0.0, 0.0)));
+    let first = rec.samples(1).into_iter().next().expect("a first sample");
+    assert!(matches!(first, (SimTime::ZERO, Call::Sample { command: (0.5, _), .. })), "{first:?}");
+    // The sample at tc holds the estimates after the encoder sample (and fix) of tc: nothing
+    // changes them later at that instant.
+    for robot in [0, 1] {
+        let Some(Call::Sample { estimates, .. }) = at_tc.get(3 + robot) else { unreachable!() };
+        assert_eq!(*estimates, s.estimates(robot));
+    }
+}
+
+#[test]
+fn an_encoder_sample_reads_the_motion_up_to_the_physics_step_of_its_instant() {
+    // Noise-free encoders: the reading is the true motion. Had the sample at 10 ms run before
+    // that instant's physics step, it would read no motion at all.
+    let world = arena(10.0, 10.0);
+    let start = Pose::new(0.0, 0.0, 0.3);
+    let r = robot("r", start, Drive::circle(&start, 1.0, 0.5, false).unwrap(), 0.0);
+    let body = r.body.clone();
+    let mut s = sim(&world, vec![r], cfg(100 * MS));
+    s.run_until(SimTime(10 * MS), 0, &mut crate::NullSink).unwrap();
+    let moved = s.true_pose(0);
+    let reading = s.robots[0].last_encoder_reading().expect("a sample at 10 ms");
+    assert_eq!(reading, body.true_input(&start, &moved, 0.01));
+    let locus_robots::kinematics::OdometryInput::Wheels { left_m, right_m } = reading else { unreachable!() };
+    assert!(left_m > 0.004 && right_m > left_m, "0.5 m/s turning left for 10 ms: {reading:?}");
+}
+
+#[test]
+fn a_run_that_stops_when_drives_finish_samples_its_end_once() {
+    let world = arena(10.0, 10.0);
+    let start = Pose::new(0.0, 0.0, 0.0);
+    // 0.5 m at 0.5 m/s: finished at the control tick of 1 s.
+    let r = robot("r", start, Drive::straight(&start, 0.5, Some(0.5)).unwrap(), 0.004);
+    let mut s = sim(&world, vec![r], SimConfig { stop_when_drives_finish: true, ..cfg(60_000 * MS) });
+    let mut rec = Recorder::new(Interests::EVENTS);
+    let report = s.run(0, &mut rec).unwrap();
+    let end = SimTime(1_000 * MS);
+    assert_eq!(report.end_time, end);
+    let tail: Vec<&Call> = rec.calls.iter().filter(|(t, _)| *t == end).map(|(_, c)| c).collect();
+    assert!(
+        matches!(tail.as_slice(), [Call::Event(e), Call::Sample { robot: 0, .. }, Call::End] if e.kind == EventKind::DriveFinished),
+        "{tail:?}"
+    );
+}
+
+/// Three noisy robots, two of them colliding, one with a camera that misses half the time.
+fn busy(seed: u64) -> (RunReport, Recorder) {
+    let world = arena(10.0, 10.0);
+    let a = Pose::new(-2.0, 0.0, 0.0);
+    let b = Pose::new(2.0, 0.0, std::f64::consts::PI);
+    let c = Pose::new(0.0, -5.0, 0.0);
+    let mut rc = robot("c", c, Drive::figure_eight(&c, 1.0, 0.5).unwrap(), 0.004);
+    rc.sensors.camera = Some(camera(10.0, 10.0, 0.5));
+    let robots = vec![
+        robot("a", a, Drive::straight(&a, 0.5, None).unwrap(), 0.004),
+        robot("b", b, Drive::straight(&b, 0.5, None).unwrap(), 0.004),
+        rc,
+    ];
+    let mut s = sim(&world, robots, SimConfig { seed, ..cfg(5_000 * MS) });
+    let mut rec = Recorder::new(Interests::EVENTS);
+    (s.run(0, &mut rec).unwrap(), rec)
+}
+
+#[test]
+fn the_same_seed_gives_the_same_events_and_samples() {
+    let (ra, a) = busy(3);
+    let (rb, b) = busy(3);
+    assert_eq!(ra, rb);
+    assert_eq!(a.fingerprint(), b.fingerprint());
+    let kinds: BTreeSet<&str> = a.events().map(|(_, e)| kind_name(&e.kind)).collect();
+    assert_eq!(kinds, BTreeSet::from(["contact", "landmark"]), "the run has something to reproduce");
+    let (_, c) = busy(4);
+    assert_ne!(a.fingerprint(), c.fingerprint(), "another seed, other noise");
+}
