@@ -190,7 +190,7 @@ fn thesis_straight_run_ranges_every_anchor_and_accounts_time_and_energy() {
     // With the 10 cm / 0.05 rad prior the guarantee is lost twice during the 12 s of motion (at
     // ~3.7 s and ~10 s, the same in every seed tried: the covariance does not depend on the noise).
     assert_eq!(done.len(), 2, "the guarantee trigger fired {} times", done.len());
-    assert_eq!(ev.count(|e| matches!(e.kind, EventKind::RangingRequested { .. })) as u64, s.rounds);
+    assert_eq!(ev.count(|e| matches!(e.kind, EventKind::RangingRequested)) as u64, s.rounds);
     assert_eq!(done.len() as u64, s.rounds, "every round finished (a round lasts ~25 ms at most)");
     assert!(done.iter().all(|&d| d == (5, 5, 1)), "every round asks and hears all 5 anchors: {done:?}");
     assert_eq!(s.rounds_with_ranges, s.rounds);
@@ -297,7 +297,7 @@ fn periodic_trigger_requests_at_its_rate() {
     let trigger = TriggerSpec::Periodic { f_hz: 3.0 };
     let (sim, ev) = run(world.clone(), vec![thesis_straight(Some(trigger))], Some(cfg), 1, 15.0, 1);
     let times: Vec<u64> =
-        ev.0.iter().filter(|(_, e)| matches!(e.kind, EventKind::RangingRequested { .. })).map(|(t, _)| t.0).collect();
+        ev.0.iter().filter(|(_, e)| matches!(e.kind, EventKind::RangingRequested)).map(|(t, _)| t.0).collect();
     let requested = times.len();
     // Due every P = 333.333 ms from (1 + phi) P, phi in [0, 1) a per-robot schedule phase; each
     // due time <= 15 s is served by the first 50 Hz encoder sample at or after it. A round takes
