@@ -4,16 +4,12 @@
 
 use super::*;
 use crate::process::CameraConfig;
-use crate::process::uwb::{Access, RadioConfig, TagConfig};
 use crate::telemetry::{EstimateSample, EventMask};
-use locus_robots::drives::{Drive, SpeedLimits};
+use locus_robots::drives::Drive;
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::kinematics::{Body, Unicycle};
-use locus_robots::triggers::TriggerSpec;
 use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
-use locus_sensors::uwb::{DataRate, EnergyModel, Phy, Prf, RangeErrorModel, TwrScheme};
 use locus_worlds::map::{Bounds, Wall, WorldMap};
-use nalgebra::{Matrix3, Vector3};
 
 const MS: u64 = 1_000_000;
 
@@ -274,4 +270,41 @@ fn the_same_seed_gives_the_same_events_and_samples() {
     assert_eq!(kinds, BTreeSet::from(["contact", "landmark"]), "the run has something to reproduce");
     let (_, c) = busy(4);
     assert_ne!(a.fingerprint(), c.fingerprint(), "another seed, other noise");
+}
+
+/// `n` robots of radius 0.1 m on a 0.3 m grid in a 40 x 20 m box, circling (so neighbours
+/// also touch), each with a camera that misses 30 % of the time; 20 ms of simulated time (two encoder
+/// samples: the second starts from the state the chunked first one left).
+fn fleet(n: usize, threads: usize) -> Recorder {
+    let (hx, hy) = (20.0, 10.0);
+    let world = arena(hx, hy);
+    let cam = camera(hx, hy, 0.3);
+    let robots = (0..n)
+        .map(|i| {
+            let start = Pose::new(-19.5 + (i % 128) as f64 * 0.3, -9.5 + (i / 128) as f64 * 0.3, 0.3 * i as f64);
+            let mut r = robot(&format!("r{i}"), start, Drive::circle(&start, 0.25, 0.05, i % 2 == 0).unwrap(), 0.004);
+            r.body = unicycle(0.004, 0.2);
+            r.estimators = vec![EstimatorSpec::Ekf];
+            r.sensors.camera = Some(cam.clone());
+            r
+        })
+        .collect();
+    let mut s = sim(&world, robots, SimConfig { threads, seed: 11, ..cfg(20 * MS) });
+    let mut rec = Recorder::new(Interests::EVENTS);
+    s.run(0, &mut rec).unwrap();
+    rec
+}
+
+#[test]
+fn thread_counts_do_not_change_a_run_split_into_chunks() {
+    // 8192 robots: 4 chunks of 2048 for the encoder samples and the camera pass, 2 for control.
+    let n = 4 * parallel::MIN_ROBOTS_PER_THREAD_ODOMETRY;
+    assert!(n / parallel::MIN_ROBOTS_PER_THREAD_CONTROL >= 2, "control is split too");
+    let one = fleet(n, 1);
+    let four = fleet(n, 4);
+    let detections = one.events().filter(|(_, e)| matches!(e.kind, EventKind::LandmarkDetected { .. })).count();
+    // 2 encoder samples x 8192 robots, 70 % detected: far from none and from all of them.
+    assert!(detections > n && detections < 2 * n, "{detections} detections");
+    assert_eq!(one.calls.len(), four.calls.len());
+    assert!(one.fingerprint() == four.fingerprint(), "bitwise the same calls in the same order");
 }
