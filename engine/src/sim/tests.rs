@@ -4,12 +4,16 @@
 
 use super::*;
 use crate::process::CameraConfig;
+use crate::process::uwb::{Access, RadioConfig, TagConfig};
 use crate::telemetry::{EstimateSample, EventMask};
 use locus_robots::drives::Drive;
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::kinematics::{Body, Unicycle};
+use locus_robots::triggers::TriggerSpec;
 use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
+use locus_sensors::uwb::{DataRate, EnergyModel, Phy, Prf, RangeErrorModel, TwrScheme};
 use locus_worlds::map::{Bounds, Wall, WorldMap};
+use nalgebra::{Matrix3, Vector3};
 
 const MS: u64 = 1_000_000;
 
@@ -307,4 +311,144 @@ fn thread_counts_do_not_change_a_run_split_into_chunks() {
     assert!(detections > n && detections < 2 * n, "{detections} detections");
     assert_eq!(one.calls.len(), four.calls.len());
     assert!(one.fingerprint() == four.fingerprint(), "bitwise the same calls in the same order");
+}
+
+#[test]
+fn the_engine_sends_a_sink_only_the_kinds_it_asked_for_and_the_run_does_not_change() {
+    // Contacts (robot 0 at the wall), detections and a finished drive (robot 1).
+    let run = |events: EventMask| {
+        let mut s = wall_and_camera(Some(2.0), 6_000 * MS);
+        let mut rec = Recorder::wanting(events);
+        s.run(0, &mut rec).unwrap();
+        rec
+    };
+    let all = run(EventMask::ALL);
+    let count = |r: &Recorder, kind: &str| r.events().filter(|(_, e)| kind_name(&e.kind) == kind).count();
+    assert!(count(&all, "contact") > 0 && count(&all, "landmark") > 100 && count(&all, "finished") == 1);
+    for wants in [EventMask::NONE, EventMask::CONTACT, EventMask::LANDMARK_DETECTED.union(EventMask::DRIVE_FINISHED)] {
+        // `Recorder::event` panics on a kind it did not ask for.
+        let some = run(wants);
+        let expected: Vec<(SimTime, Call)> = all
+            .calls
+            .iter()
+            .filter(|(_, c)| !matches!(c, Call::Event(e) if !wants.contains(e.kind.mask())))
+            .cloned()
+            .collect();
+        assert_eq!(format!("{:?}", some.calls), format!("{expected:?}"), "{wants:?}");
+    }
+}
+
+#[test]
+fn planned_paths_are_filled_only_for_a_sink_that_asks() {
+    let world = arena(10.0, 10.0);
+    let a = Pose::new(0.0, 0.0, 0.0);
+    let b = Pose::new(0.0, 3.0, 0.0);
+    let robots = vec![
+        robot("a", a, Drive::straight(&a, 0.5, Some(2.0)).unwrap(), 0.004),
+        robot("b", b, Drive::circle(&b, 1.0, 0.5, false).unwrap(), 0.004),
+    ];
+    let begun = |planned_paths: bool| {
+        let mut s = sim(&world, robots.clone(), cfg(10 * MS));
+        let mut rec = Recorder::new(Interests { planned_paths, events: EventMask::NONE });
+        s.run(0, &mut rec).unwrap();
+        assert!(s.robot_infos().iter().all(|i| i.planned_path.is_empty()), "kept only for begin_run");
+        let want: Vec<Vec<[f64; 2]>> = (0..2).map(|i| s.planned_path(i)).collect();
+        assert_eq!(rec.begun.len(), 1, "begin_run once");
+        (rec.begun.remove(0), want)
+    };
+    let (infos, want) = begun(true);
+    assert_eq!(infos.iter().map(|i| i.planned_path.clone()).collect::<Vec<_>>(), want);
+    assert_eq!((want[0].clone(), want[1].len()), (vec![[0.0, 0.0], [2.0, 0.0]], 361));
+    let (infos, _) = begun(false);
+    assert!(infos.iter().all(|i| i.planned_path.is_empty()));
+    assert_eq!(infos.iter().map(|i| i.estimators.clone()).collect::<Vec<_>>(), vec![vec!["ekf", "ukf"]; 2]);
+}
+
+#[test]
+fn a_landmark_detection_reports_the_prediction_it_corrected() {
+    let world = arena(10.0, 10.0);
+    let start = Pose::new(-5.0, -5.0, 0.5);
+    let mut r = robot("r", start, Drive::figure_eight(&start, 1.0, 0.5).unwrap(), 0.004);
+    r.sensors.camera = Some(camera(10.0, 10.0, 0.0));
+    let body = r.body.clone();
+    let mut s = sim(&world, vec![r], cfg(1_000 * MS));
+    let mut rec = Recorder::wanting(EventMask::LANDMARK_DETECTED);
+    // Step to just before the sample of 500 ms, then through it.
+    let t = SimTime(500 * MS);
+    s.run_until(SimTime(t.0 - 1), 0, &mut rec).unwrap();
+    let mut predicted = s.robots[0].estimators.clone();
+    rec.calls.clear();
+    s.run_until(t, 0, &mut rec).unwrap();
+    let reading = s.robots[0].last_encoder_reading().expect("a reading at 500 ms");
+    for e in &mut predicted {
+        e.predict(&body, &reading).unwrap();
+    }
+    let predicted: Vec<EstimateSample> =
+        predicted.iter().map(|e| EstimateSample { pose: e.pose(), covariance: e.covariance() }).collect();
+    let events: Vec<(SimTime, &SimEvent)> = rec.events().collect();
+    let [(at, SimEvent { robot: 0, kind: EventKind::LandmarkDetected { before, truth, .. } })] = events.as_slice()
+    else {
+        panic!("one detection at 500 ms: {events:?}")
+    };
+    assert_eq!((*at, *truth), (t, s.true_pose(0)));
+    assert_eq!(*before, predicted, "the beliefs after the prediction, before the fix");
+    assert_ne!(s.estimates(0), *before, "the fix moved them");
+}
+
+/// An EKF-only robot in the built-in `uwb_arena` ranging 5 times a second (ideal clocks).
+fn ranging(duration_ns: u64) -> Simulation {
+    let world = Arc::new(World::builtin("uwb_arena").expect("built-in world"));
+    let radio = RadioConfig {
+        phy: Phy { data_rate: DataRate::Mbps6_8, prf: Prf::Mhz64, preamble_symbols: 128 },
+        twr: TwrScheme::SsTwr,
+        reply_delay_ns: 338_462,
+        access: Access::Aloha,
+        range_max_m: 20.0,
+        capture_threshold_db: None,
+        path_loss_exponent: 2.0,
+        errors: RangeErrorModel {
+            variance_m2: 0.01,
+            clock_offset_ppm: 0.0,
+            nlos_bias_m: 0.3,
+            nlos_extra_variance_m2: 0.01,
+        },
+        energy: EnergyModel::default(),
+        anchors: world.anchors().iter().map(|a| a.position).collect(),
+        retry_backoff_ns: None,
+    };
+    let start = Pose::new(-4.5, -1.8, 0.0);
+    let mut r = robot("r", start, Drive::straight(&start, 0.5, Some(3.0)).unwrap(), 0.004);
+    // The EKF alone: an encoder sample over no motion leaves it exactly as it was (see the
+    // test below).
+    r.estimators = vec![EstimatorSpec::Ekf];
+    r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.0025));
+    r.sensors.tag = Some(TagConfig { trigger: TriggerSpec::Periodic { f_hz: 5.0 } });
+    sim(&world, vec![r], SimConfig { seed: 5, radio: Some(Arc::new(radio)), ..cfg(duration_ns) })
+}
+
+#[test]
+fn a_ranging_round_reports_the_beliefs_just_before_its_fusion() {
+    let mut s = ranging(2_000 * MS);
+    let mut rec = Recorder::wanting(EventMask::RANGING_DONE);
+    s.run(0, &mut rec).unwrap();
+    let done: Vec<(SimTime, usize, Vec<EstimateSample>)> = rec
+        .events()
+        .filter_map(|(t, e)| match &e.kind {
+            EventKind::RangingDone { ranges, before, .. } => Some((t, *ranges, before.clone())),
+            _ => None,
+        })
+        .collect();
+    assert!(done.len() >= 8, "5 Hz for 2 s: {} rounds", done.len());
+    // One belief per estimator when ranges were fused, none when nothing was.
+    assert!(done.iter().all(|(_, ranges, before)| before.len() == usize::from(*ranges > 0)), "{done:?}");
+    // A round ends between physics ticks: the truth has not moved since the last encoder
+    // sample, so bringing the EKF to the round's end predicts over no motion, which leaves it
+    // exactly as it was. The snapshot is then the beliefs of one nanosecond earlier.
+    let (t, _, before) = done.iter().find(|(t, r, _)| *r > 0 && t.0 % (10 * MS) != 0).expect("a round off the ticks");
+    let mut twin = ranging(2_000 * MS);
+    twin.run_until(SimTime(t.0 - 1), 0, &mut crate::NullSink).unwrap();
+    assert_eq!(twin.estimates(0), *before);
+    twin.run_until(*t, 0, &mut crate::NullSink).unwrap();
+    let after = twin.estimates(0);
+    assert!(after[0].covariance.trace() < before[0].covariance.trace(), "the ranges were fused after the snapshot");
 }
