@@ -6,7 +6,7 @@ use super::*;
 use crate::process::CameraConfig;
 use crate::process::uwb::{Access, RadioConfig, TagConfig};
 use crate::telemetry::{EstimateSample, EventMask};
-use locus_robots::drives::Drive;
+use locus_robots::drives::{Drive, SpeedLimits};
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::kinematics::{Body, Unicycle};
 use locus_robots::triggers::TriggerSpec;
@@ -451,4 +451,33 @@ fn a_ranging_round_reports_the_beliefs_just_before_its_fusion() {
     twin.run_until(*t, 0, &mut crate::NullSink).unwrap();
     let after = twin.estimates(0);
     assert!(after[0].covariance.trace() < before[0].covariance.trace(), "the ranges were fused after the snapshot");
+}
+
+#[test]
+fn a_tracked_drive_is_controlled_on_the_truth_of_its_tick() {
+    let world = arena(10.0, 10.0);
+    let plan = Pose::new(-3.0, 0.0, 0.0);
+    let limits = SpeedLimits { max_speed_mps: 1.0, max_forward_accel_mps2: 0.5, max_lateral_accel_mps2: 0.5 };
+    let drive = Drive::waypoints(&plan, &[[0.0, 0.0], [0.0, 3.0]], limits, 0.5).unwrap();
+    // Started 10 cm off its plan, with an estimate off the truth by the initial error: the
+    // tracking law's command depends on where the robot truly is, and not on the estimate.
+    let start = Pose::new(-3.0, 0.1, 0.0);
+    let mut r = robot("r", start, drive.clone(), 0.004);
+    r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.01));
+    let mut s = sim(&world, vec![r], cfg(3_000 * MS));
+    let mut rec = Recorder::new(Interests::NONE);
+    s.run(0, &mut rec).unwrap();
+    let samples = rec.samples(0);
+    assert_eq!(samples.len(), 301, "a sample per control tick, 0 to 3 s");
+    let mut on_plan_differs = 0;
+    for (t, c) in samples {
+        let Call::Sample { truth, estimates, command, .. } = c else { unreachable!() };
+        let mut d = drive.clone();
+        let expected = d.command(t.as_secs_f64(), truth);
+        assert_eq!(*command, (expected.v_mps, expected.omega_radps), "at {t}");
+        assert_ne!(estimates[0].pose, *truth);
+        let planned = d.command(t.as_secs_f64(), &d.reference(t.as_secs_f64()).pose);
+        on_plan_differs += usize::from(planned != expected);
+    }
+    assert!(on_plan_differs > 250, "the feedback acted on the 10 cm offset ({on_plan_differs} ticks)");
 }

@@ -320,3 +320,23 @@ fn spec_serde_validate_build() {
     let err = Drive::circle(&Pose { x_m: f64::NAN, y_m: 0.0, theta_rad: 0.0 }, 1.0, 1.0, false).unwrap_err();
     assert!(err.to_string().contains("start"), "{err}");
 }
+
+#[test]
+fn control_input_estimate_is_the_estimators_belief() {
+    use crate::estimators::EstimatorSpec;
+    use rand::SeedableRng;
+    let truth = Pose::new(1.0, 2.0, 0.3);
+    let belief = Pose::new(1.2, 1.9, 0.25);
+    let cov = Matrix3::new(0.04, 0.01, 0.0, 0.01, 0.09, 0.002, 0.0, 0.002, 0.01);
+    let est = Estimator::new(&EstimatorSpec::Ekf, &belief, &cov).expect("valid estimator");
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut input = ControlInput { t_s: 2.0, truth: &truth, estimator: Some(&est), rng: &mut rng };
+    assert_eq!(input.estimate(), Some((belief, cov)));
+    // Every drive here tracks the truth: the estimate does not change the command.
+    let mut d = warehouse(&Pose::new(0.0, 0.0, 0.0));
+    let expected = d.command(2.0, &truth);
+    assert_eq!(d.control(&mut input), expected);
+    assert_ne!(expected, d.command(2.0, &belief), "the command depends on the pose it is given");
+    let blind = ControlInput { t_s: 2.0, truth: &truth, estimator: None, rng: &mut rng };
+    assert_eq!(blind.estimate(), None);
+}
