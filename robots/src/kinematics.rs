@@ -13,7 +13,7 @@
 //! FriWalk); Jacobians with respect to the input and input covariances are always expressed in
 //! native coordinates, so `process_noise = B E B^T` is consistent.
 
-use crate::params::{self, ParamError};
+use locus_sensors::params::{self, ParamError};
 use locus_worlds::{Pose, wrap_angle};
 use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector3};
 use rand_distr::{Distribution, StandardNormal, StandardUniform};

@@ -11,12 +11,12 @@ pub mod drives;
 pub mod estimators;
 pub mod kinematics;
 pub mod metrics;
-mod params;
 pub mod triggers;
 
 pub use drives::{Command, ControlInput, Drive, DriveError, DriveSpec, SpeedLimits};
 pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
 pub use kinematics::{Body, FriWalk, OdometryInput, Unicycle};
+/// The parameter error of every `validate` here; defined in `locus-sensors`, which shares it.
+pub use locus_sensors::ParamError;
 pub use locus_worlds::{Pose, wrap_angle};
-pub use params::ParamError;
 pub use triggers::{Trigger, TriggerSpec};

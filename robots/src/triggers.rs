@@ -17,7 +17,7 @@
 
 use crate::kinematics::{Body, OdometryInput};
 use crate::metrics::{eigen_radius, position_block, prob_within_radius};
-use crate::params::{self, ParamError};
+use locus_sensors::params::{self, ParamError};
 use locus_worlds::Pose;
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};

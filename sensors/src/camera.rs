@@ -13,6 +13,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::PoseFix;
+use crate::params::{ParamError, finite, non_negative, positive};
 
 /// Points this close (metres) outside the SDA still count as inside, so that the corners and
 /// edges computed in floating point belong to it. Same value as the world's boundary tolerance:
@@ -23,50 +24,6 @@ pub const SDA_TOLERANCE_M: f64 = 1e-9;
 /// looking forward (the thesis does not tabulate it; chosen for a rollator-sized walker), used
 /// by every preset here.
 pub const FRIWALK_CAMERA_MOUNT: CameraMount = CameraMount { x_m: 0.8, y_m: 0.0, theta_rad: 0.0 };
-
-/// A camera parameter that failed validation: which field, and what was expected.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("invalid `{field}`: {message}")]
-pub struct CameraParamError {
-    /// The serde path of the offending field, e.g. `sda.r_min_m` or `covariance.sigma_xy_m2`.
-    pub field: String,
-    /// What was expected and what was found.
-    pub message: String,
-}
-
-impl CameraParamError {
-    pub(crate) fn new(field: &str, message: impl Into<String>) -> Self {
-        Self { field: field.to_owned(), message: message.into() }
-    }
-
-    /// The same error one struct level up: `field` becomes `prefix.field`.
-    pub(crate) fn nested(self, prefix: &str) -> Self {
-        Self { field: format!("{prefix}.{}", self.field), message: self.message }
-    }
-}
-
-/// `value` must be finite.
-pub(crate) fn finite(field: &str, value: f64) -> Result<(), CameraParamError> {
-    if value.is_finite() { Ok(()) } else { Err(CameraParamError::new(field, format!("must be finite, got {value}"))) }
-}
-
-/// `value` must be finite and `>= 0`.
-fn non_negative(field: &str, value: f64) -> Result<(), CameraParamError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(CameraParamError::new(field, format!("must be finite and >= 0, got {value}")))
-    }
-}
-
-/// `value` must be finite and `> 0`.
-pub(crate) fn positive(field: &str, value: f64) -> Result<(), CameraParamError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(CameraParamError::new(field, format!("must be finite and > 0, got {value}")))
-    }
-}
 
 /// A camera pose split into what the containment test needs, computed once per query.
 #[derive(Clone, Copy, Debug)]
@@ -113,18 +70,18 @@ pub struct Sda {
 
 impl Sda {
     /// Checks `0 <= r_min_m < r_max_m` (finite) and `0 < aperture_rad < pi`.
-    pub fn validate(&self) -> Result<(), CameraParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         non_negative("r_min_m", self.r_min_m)?;
         positive("r_max_m", self.r_max_m)?;
         if self.r_min_m >= self.r_max_m {
-            return Err(CameraParamError::new(
+            return Err(ParamError::new(
                 "r_min_m",
                 format!("r_min_m must be < r_max_m, got r_min_m = {} and r_max_m = {}", self.r_min_m, self.r_max_m),
             ));
         }
         let a = self.aperture_rad;
         if !(a.is_finite() && a > 0.0 && a < std::f64::consts::PI) {
-            return Err(CameraParamError::new("aperture_rad", format!("must be in (0, pi) rad, got {a}")));
+            return Err(ParamError::new("aperture_rad", format!("must be in (0, pi) rad, got {a}")));
         }
         Ok(())
     }
@@ -207,7 +164,7 @@ pub struct CameraMount {
 
 impl CameraMount {
     /// Checks that every field is finite.
-    pub fn validate(&self) -> Result<(), CameraParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         finite("x_m", self.x_m)?;
         finite("y_m", self.y_m)?;
         finite("theta_rad", self.theta_rad)
@@ -288,7 +245,7 @@ impl PoseCovariance {
     /// semi-definite. A negative variance or a covariance larger than the geometric mean of its
     /// two variances names that field; a matrix whose pairs are fine but whose three
     /// correlations are inconsistent is reported as field `matrix`.
-    pub fn validate(&self) -> Result<(), CameraParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         non_negative("sigma_x2_m2", self.sigma_x2_m2)?;
         non_negative("sigma_y2_m2", self.sigma_y2_m2)?;
         non_negative("sigma_theta2_rad2", self.sigma_theta2_rad2)?;
@@ -316,7 +273,7 @@ impl PoseCovariance {
             let bound = (va * vb).sqrt();
             // A relative 1e-12 slack accepts perfectly correlated pairs written in decimal.
             if cov.abs() > bound * (1.0 + 1e-12) {
-                return Err(CameraParamError::new(
+                return Err(ParamError::new(
                     name,
                     format!(
                         "|{name}| must be <= sqrt({na} * {nb}) = {bound} for N to be positive semi-definite, got {cov}"
@@ -331,7 +288,7 @@ impl PoseCovariance {
         let corr = Matrix3::from_fn(|i, j| n[(i, j)] / (d[i] * d[j]));
         let min_eig = corr.symmetric_eigenvalues().min();
         if min_eig < -1e-9 {
-            return Err(CameraParamError::new(
+            return Err(ParamError::new(
                 "matrix",
                 format!(
                     "N = {:?} (row-major) is not positive semi-definite: the correlations of x-y, x-theta and \
@@ -528,12 +485,12 @@ impl ArucoCamera {
     }
 
     /// Checks the SDA, the mount, `miss_probability` in [0, 1] and that `N` is a covariance.
-    pub fn validate(&self) -> Result<(), CameraParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         self.sda.validate().map_err(|e| e.nested("sda"))?;
         self.mount.validate().map_err(|e| e.nested("mount"))?;
         let q = self.miss_probability;
         if !(0.0..=1.0).contains(&q) {
-            return Err(CameraParamError::new("miss_probability", format!("must be in [0, 1], got {q}")));
+            return Err(ParamError::new("miss_probability", format!("must be in [0, 1], got {q}")));
         }
         self.covariance.validate().map_err(|e| e.nested("covariance"))
     }

@@ -32,7 +32,8 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::MeasurementModel;
-use crate::camera::{CameraFrame, CameraMount, CameraParamError, FRIWALK_CAMERA_MOUNT, SDA_TOLERANCE_M, Sda, positive};
+use crate::camera::{CameraFrame, CameraMount, FRIWALK_CAMERA_MOUNT, SDA_TOLERANCE_M, Sda};
+use crate::params::{ParamError, positive};
 
 /// Fractions of the face's part inside the SDA tested for line of sight, middle first (the
 /// most likely to be clear); the ends are avoided because they touch neighbouring solids.
@@ -118,7 +119,7 @@ impl RgbdCamera {
 
     /// Checks the SDA, the mount and that both standard deviations are finite and > 0 (a zero
     /// noise would make an EKF innovation covariance singular).
-    pub fn validate(&self) -> Result<(), CameraParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         self.sda.validate().map_err(|e| e.nested("sda"))?;
         self.mount.validate().map_err(|e| e.nested("mount"))?;
         positive("sigma_rho_m", self.sigma_rho_m)?;

@@ -8,6 +8,8 @@ use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::params::{ParamError, non_negative};
+
 /// Speed of light in vacuum, m/s.
 const SPEED_OF_LIGHT_M_S: f64 = 299_792_458.0;
 /// Preamble lengths the DW1000 supports, symbols (DW1000 user manual, TX_FCTRL.TXPSR/PE).
@@ -23,31 +25,6 @@ const RS_BLOCK_BITS: usize = 330;
 const RS_PARITY_BITS: usize = 48;
 /// PHY header length, bits.
 const PHR_BITS: u64 = 21;
-
-/// A UWB parameter that failed validation: which field, and what was expected.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("invalid `{field}`: {message}")]
-pub struct UwbParamError {
-    /// The serde name of the offending field, e.g. `preamble_symbols`.
-    pub field: String,
-    /// What was expected and what was found.
-    pub message: String,
-}
-
-impl UwbParamError {
-    fn new(field: &str, message: impl Into<String>) -> Self {
-        Self { field: field.to_owned(), message: message.into() }
-    }
-}
-
-/// `value` must be finite and `>= 0`.
-fn non_negative(field: &str, value: f64) -> Result<(), UwbParamError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(UwbParamError::new(field, format!("must be finite and >= 0, got {value}")))
-    }
-}
 
 /// DW1000 data rates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -96,11 +73,11 @@ fn chips_to_ns(chips: u64) -> u64 {
 
 impl Phy {
     /// Err unless `preamble_symbols` is one the DW1000 supports.
-    pub fn validate(&self) -> Result<(), UwbParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if SUPPORTED_PREAMBLES.contains(&self.preamble_symbols) {
             Ok(())
         } else {
-            Err(UwbParamError::new(
+            Err(ParamError::new(
                 "preamble_symbols",
                 format!("must be one of {SUPPORTED_PREAMBLES:?}, got {}", self.preamble_symbols),
             ))
@@ -209,7 +186,7 @@ impl Exchange {
     ///
     /// Err (field `reply_delay_us`) if the reply delay does not exceed the airtime of the frame
     /// it answers: the reply would start before that frame ended.
-    pub fn new(phy: &Phy, scheme: TwrScheme, reply_delay_ns: u64) -> Result<Self, UwbParamError> {
+    pub fn new(phy: &Phy, scheme: TwrScheme, reply_delay_ns: u64) -> Result<Self, ParamError> {
         phy.validate()?;
         let layout: &[(FrameKind, bool, usize)] = match scheme {
             TwrScheme::SsTwr => &[(FrameKind::Poll, true, POLL_BYTES), (FrameKind::Response, false, SS_RESPONSE_BYTES)],
@@ -225,7 +202,7 @@ impl Exchange {
                 None => 0,
                 Some(prev) if reply_delay_ns > prev.airtime_ns => prev.start_offset_ns + reply_delay_ns,
                 Some(prev) => {
-                    return Err(UwbParamError::new(
+                    return Err(ParamError::new(
                         "reply_delay_us",
                         format!(
                             "must exceed the {:?} airtime of {:.3} us (the reply would start before that frame \
@@ -307,14 +284,11 @@ impl Default for RangeErrorModel {
 impl RangeErrorModel {
     /// All fields finite and `>= 0` (a variance of 0 is allowed), `clock_offset_ppm <= 100`
     /// (beyond that no crystal meets the 802.15.4 +-20 ppm spec by a wide margin).
-    pub fn validate(&self) -> Result<(), UwbParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         non_negative("variance_m2", self.variance_m2)?;
         non_negative("clock_offset_ppm", self.clock_offset_ppm)?;
         if self.clock_offset_ppm > 100.0 {
-            return Err(UwbParamError::new(
-                "clock_offset_ppm",
-                format!("must be <= 100, got {}", self.clock_offset_ppm),
-            ));
+            return Err(ParamError::new("clock_offset_ppm", format!("must be <= 100, got {}", self.clock_offset_ppm)));
         }
         non_negative("nlos_bias_m", self.nlos_bias_m)?;
         non_negative("nlos_extra_variance_m2", self.nlos_extra_variance_m2)
@@ -412,7 +386,7 @@ impl Default for EnergyModel {
 
 impl EnergyModel {
     /// All fields finite and `>= 0`.
-    pub fn validate(&self) -> Result<(), UwbParamError> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         non_negative("tx_current_ma", self.tx_current_ma)?;
         non_negative("rx_current_ma", self.rx_current_ma)?;
         non_negative("supply_v", self.supply_v)

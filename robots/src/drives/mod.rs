@@ -14,7 +14,7 @@ mod replay;
 
 use crate::estimators::Estimator;
 use crate::kinematics::{arc_step, sinc};
-use crate::params::{self, ParamError};
+use locus_sensors::params::{self, ParamError};
 use locus_worlds::paths::RecordedPath;
 use locus_worlds::{Pose, wrap_angle};
 use nalgebra::Matrix3;

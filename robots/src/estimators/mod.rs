@@ -12,8 +12,8 @@ mod ukf;
 pub use ukf::Ukf;
 
 use crate::kinematics::{Body, OdometryInput};
-use crate::params::{self, ParamError};
 use locus_sensors::MeasurementModel;
+use locus_sensors::params::{self, ParamError};
 use locus_worlds::{Pose, wrap_angle};
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};

@@ -7,7 +7,8 @@
 //! exceeded the sum of the overlapping ones by that threshold). The exchanges built on top
 //! (SS-/DS-TWR, access schemes, ranging rounds) are [`super::exchange`].
 
-use locus_sensors::uwb::{EnergyModel, Exchange, Phy, RangeErrorModel, TwrScheme, UwbParamError};
+use locus_sensors::params::{self, ParamError};
+use locus_sensors::uwb::{EnergyModel, Exchange, Phy, RangeErrorModel, TwrScheme};
 use std::sync::Arc;
 
 /// How tags get on the channel.
@@ -73,37 +74,27 @@ pub struct RadioConfig {
 
 impl RadioConfig {
     /// Checks the settings and computes the exchange timing.
-    pub fn exchange(&self) -> Result<Exchange, UwbParamError> {
+    pub fn exchange(&self) -> Result<Exchange, ParamError> {
         self.phy.validate()?;
         self.errors.validate()?;
         self.energy.validate()?;
-        let field = |f: &str, m: String| UwbParamError { field: f.into(), message: m };
         if self.anchors.is_empty() {
-            return Err(field("anchors", "UWB ranging needs at least one anchor in the world".into()));
+            return Err(ParamError::new("anchors", "UWB ranging needs at least one anchor in the world"));
         }
-        if !(self.range_max_m.is_finite() && self.range_max_m > 0.0) {
-            return Err(field("range_max_m", format!("must be finite and > 0, got {}", self.range_max_m)));
-        }
-        if !(self.path_loss_exponent.is_finite() && self.path_loss_exponent > 0.0) {
-            return Err(field(
-                "path_loss_exponent",
-                format!("must be finite and > 0, got {}", self.path_loss_exponent),
-            ));
-        }
-        if let Some(db) = self.capture_threshold_db
-            && !db.is_finite()
-        {
-            return Err(field("capture_threshold_db", format!("must be finite, got {db}")));
+        params::positive("range_max_m", self.range_max_m)?;
+        params::positive("path_loss_exponent", self.path_loss_exponent)?;
+        if let Some(db) = self.capture_threshold_db {
+            params::finite("capture_threshold_db", db)?;
         }
         let ex = Exchange::new(&self.phy, self.twr, self.reply_delay_ns)?;
         match &self.access {
             Access::Aloha => {}
             Access::Csma { cca_ns, backoff_unit_ns, min_be, max_be, .. } => {
                 if *cca_ns == 0 || *backoff_unit_ns == 0 {
-                    return Err(field("access", "CSMA needs a positive cca_us and backoff_unit_us".into()));
+                    return Err(ParamError::new("access", "CSMA needs a positive cca_us and backoff_unit_us"));
                 }
                 if min_be > max_be || *max_be > 16 {
-                    return Err(field(
+                    return Err(ParamError::new(
                         "access",
                         format!("CSMA needs min_be <= max_be <= 16, got min_be {min_be}, max_be {max_be}"),
                     ));
@@ -111,10 +102,10 @@ impl RadioConfig {
             }
             Access::Tdma { slot_ns, slots } => {
                 if *slots == 0 {
-                    return Err(field("access", "TDMA needs at least one slot".into()));
+                    return Err(ParamError::new("access", "TDMA needs at least one slot"));
                 }
                 if *slot_ns < ex.duration_ns {
-                    return Err(field(
+                    return Err(ParamError::new(
                         "access",
                         format!(
                             "TDMA slots of {:.1} us are shorter than one {:?} exchange ({:.1} us with this PHY and reply delay)",

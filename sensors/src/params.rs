@@ -1,13 +1,16 @@
-//! Parameter validation shared by every parameter type of the crate.
+//! Parameter validation shared by every parameter type of the sensor models and, through the
+//! re-export in `locus-robots`, of the robot models: one error type and one set of checks, so a
+//! bad value reads the same whichever crate rejects it.
 
 /// A parameter that failed validation: which field, and what was expected.
 ///
-/// `field` is the serde name of the offending field, so the experiment layer can point at the
-/// right line of a RON file (it prefixes the path of the value, e.g. `robots[0].body.`).
+/// `field` is the serde path of the offending field relative to the validated value (e.g.
+/// `k_left_sqrt_m` or `sda.r_min_m`), so the experiment layer can point at the right line of
+/// a RON file (it prefixes the path of the value, e.g. `robots[0].body.`).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("invalid `{field}`: {message}")]
 pub struct ParamError {
-    /// The field name, e.g. `k_left_sqrt_m`.
+    /// The field path, e.g. `k_left_sqrt_m` or `covariance.sigma_x2_m2`.
     pub field: String,
     /// What was expected and what was found, e.g. `must be finite and >= 0, got -0.1`.
     pub message: String,
@@ -18,15 +21,20 @@ impl ParamError {
     pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self { field: field.into(), message: message.into() }
     }
+
+    /// The same error one struct level up: `field` becomes `prefix.field`.
+    pub fn nested(self, prefix: &str) -> Self {
+        Self { field: format!("{prefix}.{}", self.field), message: self.message }
+    }
 }
 
 /// `value` must be finite.
-pub(crate) fn finite(field: &str, value: f64) -> Result<(), ParamError> {
+pub fn finite(field: &str, value: f64) -> Result<(), ParamError> {
     if value.is_finite() { Ok(()) } else { Err(ParamError::new(field, format!("must be finite, got {value}"))) }
 }
 
 /// `value` must be finite and strictly positive.
-pub(crate) fn positive(field: &str, value: f64) -> Result<(), ParamError> {
+pub fn positive(field: &str, value: f64) -> Result<(), ParamError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
@@ -35,7 +43,7 @@ pub(crate) fn positive(field: &str, value: f64) -> Result<(), ParamError> {
 }
 
 /// `value` must be finite and non-negative.
-pub(crate) fn non_negative(field: &str, value: f64) -> Result<(), ParamError> {
+pub fn non_negative(field: &str, value: f64) -> Result<(), ParamError> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
@@ -53,9 +61,10 @@ mod tests {
         assert_eq!(e.field, "k_left_sqrt_m");
         assert_eq!(e.message, "must be finite and >= 0, got -0.1");
         assert_eq!(e.to_string(), "invalid `k_left_sqrt_m`: must be finite and >= 0, got -0.1");
-        assert!(positive("x", 0.0).is_err());
+        assert_eq!(positive("r_max_m", 0.0).unwrap_err().message, "must be finite and > 0, got 0");
         assert!(positive("x", f64::NAN).is_err());
-        assert!(finite("x", f64::INFINITY).is_err());
+        assert_eq!(finite("x_m", f64::INFINITY).unwrap_err().message, "must be finite, got inf");
         assert!(finite("x", -3.0).is_ok());
+        assert_eq!(finite("x_m", f64::NAN).unwrap_err().nested("mount").field, "mount.x_m");
     }
 }
