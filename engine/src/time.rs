@@ -18,6 +18,10 @@ impl SimTime {
 
     /// From seconds, rounded to the nearest nanosecond. `None` for negative, NaN or values
     /// beyond the representable range (about 584 years).
+    ///
+    /// The one conversion of seconds to nanoseconds above the robot models; a rate in Hz
+    /// becomes a period as `from_secs_f64(1.0 / hz)` (the experiment setup's encoder and control
+    /// rates).
     pub fn from_secs_f64(s: f64) -> Option<Self> {
         let ns = (s * 1e9).round();
         if ns.is_finite() && ns >= 0.0 && ns < u64::MAX as f64 { Some(SimTime(ns as u64)) } else { None }
@@ -45,14 +49,4 @@ impl fmt::Display for SimTime {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}.{:09} s", self.0 / 1_000_000_000, self.0 % 1_000_000_000)
     }
-}
-
-/// A period in whole nanoseconds from a rate in Hz (`None` for a rate that is not positive and
-/// finite, or a period shorter than 1 ns).
-pub fn period_ns_from_hz(rate_hz: f64) -> Option<u64> {
-    if !(rate_hz.is_finite() && rate_hz > 0.0) {
-        return None;
-    }
-    let ns = (1e9 / rate_hz).round();
-    if ns >= 1.0 && ns < u64::MAX as f64 { Some(ns as u64) } else { None }
 }

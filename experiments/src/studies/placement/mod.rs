@@ -34,7 +34,7 @@ use locus_engine::{
 };
 use locus_robots::drives::Drive;
 use locus_robots::estimators::EstimatorSpec;
-use locus_robots::kinematics::Body;
+use locus_robots::kinematics::{Body, FriWalk};
 use locus_robots::metrics::u_p;
 use locus_sensors::camera::LandmarkIndex;
 use locus_worlds::candidates;
@@ -155,6 +155,14 @@ fn generate_paths(
         }
         PathSet::Recorded { .. } => Err("recorded paths come from the dataset".into()),
     }
+}
+
+/// The FriWalk's encoder period in nanoseconds, rounded to the nearest one like every other
+/// seconds-to-nanoseconds conversion ([`SimTime::from_secs_f64`]). The period was validated
+/// finite and > 0, so `None` only means beyond `u64` nanoseconds, which saturates as the cast
+/// this replaced did.
+fn odometry_period_ns(fw: &FriWalk) -> u64 {
+    SimTime::from_secs_f64(fw.odometry_period_s).map_or(u64::MAX, SimTime::as_nanos)
 }
 
 /// Resamples a recorded path at the platform's period (linear interpolation), so clause
@@ -409,7 +417,7 @@ impl Placement {
         let drive =
             Drive::replay_recorded(path).map_err(|e| Error::Run(format!("validation path {}: {e}", path.id)))?;
         let n = self.params.camera.covariance.matrix();
-        let period_ns = (fw.odometry_period_s * 1e9).round() as u64;
+        let period_ns = odometry_period_ns(fw);
         let use_rgbd = self.plan.configs[self.plan.chosen.0].rgbd;
         let robot = RobotConfig {
             name: format!("path{}", path.id),
@@ -516,7 +524,7 @@ impl Study for Placement {
                 continue;
             };
             let frame_ns = match &self.params.body {
-                Body::FriWalk(fw) => (fw.odometry_period_s * 1e9).round() as u64,
+                Body::FriWalk(fw) => odometry_period_ns(fw),
                 Body::Unicycle(_) => 0,
             };
             let mut col = Collector { tracks: vec![Track::default(); 2], frame_ns, last_fix: None };
