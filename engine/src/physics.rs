@@ -135,11 +135,6 @@ impl Physics {
         self.dt_s
     }
 
-    /// Number of robots.
-    pub fn robot_count(&self) -> usize {
-        self.robots.len()
-    }
-
     /// The current pose of robot `i` (ground truth).
     pub fn pose(&self, i: usize) -> Pose {
         let b = &self.world.bodies[self.robots[i]];

@@ -49,16 +49,6 @@ impl RecordedPath {
         self.samples.windows(2).map(|w| (w[1].x_m - w[0].x_m).hypot(w[1].y_m - w[0].y_m)).sum()
     }
 
-    /// Time of the first sample (NaN for an empty path).
-    pub fn start_s(&self) -> f64 {
-        self.samples.first().map_or(f64::NAN, |s| s.t_s)
-    }
-
-    /// Time of the last sample (NaN for an empty path).
-    pub fn end_s(&self) -> f64 {
-        self.samples.last().map_or(f64::NAN, |s| s.t_s)
-    }
-
     /// Position at `t_s` by linear interpolation between samples, clamped to the first and
     /// last sample outside the recorded interval. An empty path or a NaN `t_s` has no
     /// position: `[NaN, NaN]` (the loaders of this crate never return paths with fewer than 2
