@@ -1,9 +1,14 @@
 //! The event queue: a min-heap ordered by `(time, phase, sequence)`.
 //!
 //! `phase` orders events that fall on the same nanosecond by what they mean (physics first,
-//! so sensors read the ground truth *at* that instant; then sensors, estimators, control,
-//! logging and the end of the run), and `sequence` (insertion order) breaks the remaining ties. Both are integers, so
-//! the order, and with it the whole run, is reproducible bit for bit.
+//! so sensors read the ground truth *at* that instant; then sensors, control, logging and the
+//! end of the run), and `sequence` (insertion order) breaks the remaining ties. Both are
+//! integers, so the order, and with it the whole run, is reproducible bit for bit.
+//!
+//! There is no estimation phase: a reading is fused inside the sensor event that completed
+//! it (an encoder sample, a camera look, the end of a UWB round), so estimation happens in
+//! [`Phase::Sensor`] and two fusions at one nanosecond apply in sequence order (see
+//! [`crate::process`]). Controllers, in [`Phase::Control`], see every fusion of their instant.
 
 use crate::time::SimTime;
 use std::cmp::Ordering;
@@ -14,17 +19,16 @@ use std::collections::BinaryHeap;
 pub enum Phase {
     /// Physics integration up to this instant.
     Physics = 0,
-    /// Sensor readings of the ground truth at this instant.
+    /// Sensor readings of the ground truth at this instant, the fusions they complete and
+    /// the trigger decisions on them.
     Sensor = 1,
-    /// Estimator updates and trigger decisions.
-    Estimation = 2,
     /// Controllers computing the next command.
-    Control = 3,
+    Control = 2,
     /// Telemetry samples.
-    Log = 4,
+    Log = 3,
     /// The end of a run: after everything else at that instant, so the sample at the end
     /// time is still taken.
-    End = 5,
+    End = 4,
 }
 
 struct Entry<E> {
@@ -123,7 +127,7 @@ mod tests {
     proptest! {
         #[test]
         fn pops_in_key_order(events in proptest::collection::vec((0u64..50, 0u8..5), 0..200)) {
-            let phases = [Phase::Physics, Phase::Sensor, Phase::Estimation, Phase::Control, Phase::Log];
+            let phases = [Phase::Physics, Phase::Sensor, Phase::Control, Phase::Log, Phase::End];
             let mut q = EventQueue::new();
             for (i, (t, p)) in events.iter().enumerate() {
                 q.push(SimTime(*t), phases[*p as usize], i);
