@@ -1148,6 +1148,7 @@ mod tests {
                         estimates: &est,
                         command_v_mps: 0.5,
                         command_omega_radps: 0.0,
+                        control: None,
                     };
                     sink.sample(t, &sample);
                 }

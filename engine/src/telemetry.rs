@@ -5,6 +5,7 @@
 //! about any of them.
 
 use crate::time::SimTime;
+pub use locus_robots::authority::ControlSample;
 use locus_worlds::{Pose, World};
 use nalgebra::Matrix3;
 
@@ -48,6 +49,9 @@ pub struct RobotSample<'a> {
     pub command_v_mps: f64,
     /// The commanded turn rate (rad/s).
     pub command_omega_radps: f64,
+    /// What the robot's controller reports, if it has one that reports (an authority drive:
+    /// who steers, the reliabilities, the Frenet point).
+    pub control: Option<ControlSample>,
 }
 
 /// Something that happened to one robot at an instant, reported as it happens.
@@ -369,6 +373,7 @@ mod tests {
                 estimates: &estimates,
                 command_v_mps: 0.0,
                 command_omega_radps: 0.0,
+                control: None,
             };
             tee.sample(SimTime(9), &s);
             tee.end_run(4, SimTime(10));

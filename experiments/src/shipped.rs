@@ -14,6 +14,8 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("placement_floor_rgbd.ron", include_str!("../placement_floor_rgbd.ron")),
     ("placement_ewap.ron", include_str!("../placement_ewap.ron")),
     ("placement_ewap_r8.ron", include_str!("../placement_ewap_r8.ron")),
+    ("authority_reading.ron", include_str!("../authority_reading.ron")),
+    ("authority_floor.ron", include_str!("../authority_floor.ron")),
 ];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).

@@ -7,6 +7,7 @@
 //! ground truth, and feeds the readings to an [`Estimator`].
 #![warn(missing_docs)]
 
+pub mod authority;
 pub mod drives;
 pub mod estimators;
 pub mod kinematics;

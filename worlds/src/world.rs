@@ -336,7 +336,7 @@ pub struct World {
     index: Index,
 }
 
-const BUILTIN_NAMES: [&str; 5] = ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor"];
+const BUILTIN_NAMES: [&str; 6] = ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor", "walker_lab"];
 
 fn builtin_source(name: &str) -> Option<&'static str> {
     match name {
@@ -345,6 +345,7 @@ fn builtin_source(name: &str) -> Option<&'static str> {
         "corridor" => Some(include_str!("../maps/corridor.ron")),
         "floor" => Some(include_str!("../maps/floor.ron")),
         "rfid_corridor" => Some(include_str!("../maps/rfid_corridor.ron")),
+        "walker_lab" => Some(include_str!("../maps/walker_lab.ron")),
         _ => None,
     }
 }
@@ -883,7 +884,8 @@ mod tests {
         let e = World::builtin("flor").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown built-in world `flor` (built-in worlds: uwb_arena, uwb_hall, corridor, floor, rfid_corridor); \
+            "unknown built-in world `flor` (built-in worlds: uwb_arena, uwb_hall, corridor, floor, rfid_corridor, \
+             walker_lab); \
              to load a map file give its path, e.g. `my_world.ron`"
         );
         assert!(matches!(World::resolve("flor", Path::new(".")), Err(WorldError::UnknownBuiltin { .. })));

@@ -23,6 +23,9 @@ pub struct CameraConfig {
     /// The RGB-D camera measuring wall faces in its SDA (fused by the EKF and UKF; the NBE
     /// uses pose fixes only).
     pub rgbd: Option<RgbdCamera>,
+    /// The cameras are read at the first encoder sample at least this long after the last
+    /// reading (thesis 5.3's `Delta t`), ns; 0: at every encoder sample.
+    pub reading_period_ns: u64,
 }
 
 /// A robot's cameras in a run.
@@ -32,6 +35,8 @@ pub(crate) struct CameraState {
     rng: ChaCha8Rng,
     /// Landmarks in view (reused buffer).
     visible: Vec<u32>,
+    /// No reading before this time, ns (see [`CameraConfig::reading_period_ns`]).
+    next_reading_ns: u64,
     /// A detection made during the (parallel) encoder pass, reported after it: the landmark
     /// and, when the sink wants detections, the estimates just before the fix.
     detected: Option<(u32, Option<Vec<EstimateSample>>)>,
@@ -70,6 +75,7 @@ impl CameraProcess {
                 cfg: cc.clone(),
                 rng: stream_for(cfg.seed, cfg.run, r.entity, "camera"),
                 visible: Vec::new(),
+                next_reading_ns: 0,
                 detected: None,
             })));
         }
@@ -102,6 +108,10 @@ impl Process for CameraProcess {
 
 /// The cameras of one robot at an encoder sample, with the body truly at `s.truth`.
 fn look(r: &mut RobotCore, cam: &mut CameraState, s: &super::Sample<'_>) -> Result<(), EstimatorFailure> {
+    if s.now.0 < cam.next_reading_ns {
+        return Ok(());
+    }
+    cam.next_reading_ns = s.now.0.saturating_add(cam.cfg.reading_period_ns);
     let truth = &s.truth;
     cam.cfg.aruco.visible(s.world, &cam.cfg.landmarks, truth, &mut cam.visible);
     // Each landmark in view is detected independently; one detection gives the fix.

@@ -386,6 +386,7 @@ impl Simulation {
                 estimates: &r.samples,
                 command_v_mps: r.command.v_mps,
                 command_omega_radps: r.command.omega_radps,
+                control: r.drive.control_sample(),
             };
             sink.sample(t, &sample);
         }

@@ -60,6 +60,7 @@ fn camera(hx: f64, hy: f64, miss_probability: f64) -> CameraConfig {
         aruco: ArucoCamera { miss_probability, ..ArucoCamera::table_4_2() },
         landmarks: Arc::new(LandmarkIndex::new(&points, 2.0)),
         rgbd: None,
+        reading_period_ns: 0,
     }
 }
 
@@ -480,4 +481,24 @@ fn a_tracked_drive_is_controlled_on_the_truth_of_its_tick() {
         on_plan_differs += usize::from(planned != expected);
     }
     assert!(on_plan_differs > 250, "the feedback acted on the 10 cm offset ({on_plan_differs} ticks)");
+}
+
+/// A camera with a reading period (thesis 5.3's `Delta t`) is read at the first encoder
+/// sample at least that long after its last reading, not at every sample.
+#[test]
+fn a_camera_with_a_reading_period_is_read_that_often() {
+    let detections = |period_ns: u64| {
+        let world = arena(10.0, 10.0);
+        let b = Pose::new(-5.0, -5.0, std::f64::consts::FRAC_PI_2);
+        let mut rb = robot("b", b, Drive::straight(&b, 0.5, None).unwrap(), 0.004);
+        rb.sensors.camera = Some(CameraConfig { reading_period_ns: period_ns, ..camera(10.0, 10.0, 0.0) });
+        let mut s = sim(&world, vec![rb], cfg(2000 * MS));
+        let mut rec = Recorder::wanting(EventMask::LANDMARK_DETECTED);
+        s.run(0, &mut rec).unwrap();
+        rec.events().map(|(t, _)| t.0).collect::<Vec<u64>>()
+    };
+    let every = detections(0);
+    assert_eq!(every.len(), 200, "a landmark is always in view: one fix per 10 ms encoder sample");
+    let slow = detections(250 * MS);
+    assert_eq!(slow, (0..8).map(|k| 10 * MS + k * 250 * MS).collect::<Vec<_>>(), "{slow:?}");
 }

@@ -13,6 +13,7 @@
 //! that matches over studies. A new study is its folder, a variant with its arms in the
 //! matches below, and its experiments in [`crate::shipped`].
 
+pub mod authority;
 pub mod consistency;
 pub mod placement;
 pub mod tracking;
@@ -21,6 +22,7 @@ use crate::error::{InputError, Result};
 use crate::output::Csv;
 use crate::schema::Experiment;
 use crate::setup::Prepared;
+use authority::{AuthorityParams, AuthorityStudy};
 use consistency::{Consistency, ConsistencyParams};
 use locus_engine::Sink;
 use placement::{Placement, PlacementParams};
@@ -42,6 +44,9 @@ pub enum StudySpec {
     /// Landmark placement (thesis ch. 4): fewest ArUco landmarks keeping u_p <= xi along
     /// every expected path; validated by simulating held-out paths.
     Placement(PlacementParams),
+    /// Probabilistic authority sharing (thesis ch. 5): a walker steers its user along a path
+    /// only while its control action is reliable under its localisation uncertainty.
+    Authority(AuthorityParams),
 }
 
 impl StudySpec {
@@ -51,6 +56,7 @@ impl StudySpec {
             StudySpec::Consistency(_) => "consistency",
             StudySpec::Tracking(_) => "tracking",
             StudySpec::Placement(_) => "placement",
+            StudySpec::Authority(_) => "authority",
         }
     }
 
@@ -59,14 +65,14 @@ impl StudySpec {
     pub fn compares_estimates_at_log_samples(&self) -> bool {
         match self {
             StudySpec::Consistency(_) | StudySpec::Tracking(_) => true,
-            // The placement study lays out its own validation runs.
-            StudySpec::Placement(_) => false,
+            // These studies lay out their own runs and score them themselves.
+            StudySpec::Placement(_) | StudySpec::Authority(_) => false,
         }
     }
 
     /// True when the experiment may list no robot (the study brings its own platform).
     pub fn allows_no_robots(&self) -> bool {
-        matches!(self, StudySpec::Placement(_))
+        matches!(self, StudySpec::Placement(_) | StudySpec::Authority(_))
     }
 
     /// The radius `lambda` of the guarantee `Pr[||e|| < lambda]` the study scores; a
@@ -77,6 +83,9 @@ impl StudySpec {
             StudySpec::Consistency(p) => p.lambda_m,
             StudySpec::Tracking(p) => p.lambda_m,
             StudySpec::Placement(p) => p.xi_m,
+            // The walker's position bound that matters is the path-following error: plot the
+            // probability of staying within the goal radius.
+            StudySpec::Authority(p) => p.goal_radius_m,
         }
     }
 
@@ -86,6 +95,7 @@ impl StudySpec {
             StudySpec::Consistency(p) => p.validate(),
             StudySpec::Tracking(p) => p.validate(experiment),
             StudySpec::Placement(p) => p.validate(experiment),
+            StudySpec::Authority(p) => p.validate(experiment),
         }
     }
 
@@ -98,6 +108,7 @@ impl StudySpec {
             // Building the placement generates every path and clause: `check` stops at the
             // schema and the world.
             StudySpec::Placement(_) => Ok(Vec::new()),
+            StudySpec::Authority(p) => AuthorityStudy::check(prepared, p),
         }
     }
 
@@ -107,6 +118,7 @@ impl StudySpec {
             StudySpec::Consistency(p) => task.with::<Consistency>(prepared, p),
             StudySpec::Tracking(p) => task.with::<Tracking>(prepared, p),
             StudySpec::Placement(p) => task.with::<Placement>(prepared, p),
+            StudySpec::Authority(p) => task.with::<AuthorityStudy>(prepared, p),
         }
     }
 }

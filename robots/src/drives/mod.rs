@@ -9,9 +9,10 @@
 //!
 //! Time `t_s` is measured from the start of the drive.
 
-mod path;
+pub(crate) mod path;
 mod replay;
 
+use crate::authority::{Authority, ControlSample};
 use crate::estimators::Estimator;
 use crate::kinematics::{arc_step, sinc};
 use locus_sensors::params::{self, ParamError};
@@ -248,6 +249,9 @@ pub enum Drive {
     Waypoints(Waypoints),
     /// Recorded path replay.
     Replay(Replay),
+    /// A walker steered along a path by its user and, while its control is reliable, by
+    /// the authority-sharing controller (thesis ch. 5), which acts on the *estimate*.
+    Authority(Box<Authority>),
 }
 
 fn check_start(start: &Pose) -> Result<(), DriveError> {
@@ -326,7 +330,7 @@ impl Drive {
         Self::replay(&samples)
     }
 
-    /// `"straight"`, `"circle"`, `"figure_eight"`, `"waypoints"` or `"replay"`.
+    /// `"straight"`, `"circle"`, `"figure_eight"`, `"waypoints"`, `"replay"` or `"authority"`.
     pub fn kind(&self) -> &'static str {
         match self {
             Self::Straight(_) => "straight",
@@ -334,6 +338,7 @@ impl Drive {
             Self::FigureEight(_) => "figure_eight",
             Self::Waypoints(_) => "waypoints",
             Self::Replay(_) => "replay",
+            Self::Authority(_) => "authority",
         }
     }
 
@@ -371,11 +376,15 @@ impl Drive {
             }
             Self::Waypoints(d) => d.path.reference(t),
             Self::Replay(d) => d.path.reference(t),
+            // No timed reference: the walker goes at its user's pace from the path's start.
+            Self::Authority(d) => Reference { pose: d.path().start(), v_mps: 0.0, omega_radps: 0.0, accel_mps2: 0.0 },
         }
     }
 
     /// The command at `t_s` for a robot whose true pose is `pose` (ignored by open-loop
-    /// drives). A non-finite pose gives a zero command.
+    /// drives). A non-finite pose gives a zero command. An authority drive here steers with
+    /// the law (5.5) on the exactly known `pose`, always in control (no user, no uncertainty);
+    /// in a simulation it runs through [`Drive::control`].
     pub fn command(&mut self, t_s: f64, pose: &Pose) -> Command {
         let r = self.reference(t_s);
         match self {
@@ -384,19 +393,35 @@ impl Drive {
             }
             Self::Waypoints(d) => track(&r, pose, Some(d.limits.max_speed_mps)),
             Self::Replay(_) => track(&r, pose, None),
+            Self::Authority(d) => d.tick(t_s, pose, None, None),
         }
     }
 
-    /// The command for a control tick: every drive here follows the true pose
+    /// The command for a control tick. The authority drive acts on the estimate and its
+    /// user draws from the input's stream; every other drive follows the true pose
     /// ([`Drive::command`]).
     pub fn control(&mut self, input: &mut ControlInput<'_>) -> Command {
-        self.command(input.t_s, input.truth)
+        match self {
+            Self::Authority(d) => d.control(input),
+            _ => self.command(input.t_s, input.truth),
+        }
+    }
+
+    /// What an authority drive's controller reports (`None` for other drives).
+    pub fn control_sample(&self) -> Option<ControlSample> {
+        match self {
+            Self::Authority(d) => Some(d.sample()),
+            _ => None,
+        }
     }
 
     /// True once the drive has nothing left to do (never for circles, figure eights and
-    /// unbounded straight lines).
+    /// unbounded straight lines; an authority drive when its walker crossed the finish line).
     pub fn is_finished(&self, t_s: f64) -> bool {
-        self.duration_s().is_some_and(|d| t_s >= d)
+        match self {
+            Self::Authority(d) => d.finished(),
+            _ => self.duration_s().is_some_and(|d| t_s >= d),
+        }
     }
 
     /// Total duration in seconds, when finite.
@@ -406,6 +431,7 @@ impl Drive {
             Self::Circle(_) | Self::FigureEight(_) => None,
             Self::Waypoints(d) => Some(d.path.duration_s()),
             Self::Replay(d) => Some(d.path.duration_s()),
+            Self::Authority(_) => None,
         }
     }
 
@@ -441,6 +467,7 @@ impl Drive {
             }
             Self::Waypoints(d) => d.path.planned_path(),
             Self::Replay(d) => d.path.planned_path(),
+            Self::Authority(d) => d.path().polyline(),
         }
     }
 }

@@ -24,7 +24,8 @@ pub(crate) struct Segment {
 }
 
 impl Segment {
-    fn pose_at(&self, u: f64) -> Pose {
+    /// The pose `u` metres into the segment.
+    pub(crate) fn pose_at(&self, u: f64) -> Pose {
         arc_step(&self.start, u, self.curvature * u)
     }
 }
@@ -72,6 +73,17 @@ impl WaypointPath {
         limits: &SpeedLimits,
         corner_radius_m: f64,
     ) -> Result<Self, DriveError> {
+        let segments = smooth(start, points, corner_radius_m)?;
+        let knots = speed_profile(&segments, limits);
+        Ok(Self { segments, knots })
+    }
+}
+
+/// The polyline from `start` through `points` smoothed into lines and circular arcs: a lead-in
+/// arc when the start heading does not point at the first waypoint, and a fillet of
+/// `corner_radius_m` (less where a leg is short) at every corner. Arc lengths `s0_m` are set.
+pub(crate) fn smooth(start: &Pose, points: &[[f64; 2]], corner_radius_m: f64) -> Result<Vec<Segment>, DriveError> {
+    {
         let mut vertices = vec![start.position()];
         // Index into `points` of each vertex after the start (for error messages).
         let mut index = vec![0];
@@ -141,10 +153,11 @@ impl WaypointPath {
             seg.s0_m = s;
             s += seg.length_m;
         }
-        let knots = speed_profile(&segments, limits);
-        Ok(Self { segments, knots })
+        Ok(segments)
     }
+}
 
+impl WaypointPath {
     pub fn duration_s(&self) -> f64 {
         self.knots.last().map_or(0.0, |k| k.t_s)
     }

@@ -434,6 +434,7 @@ impl Placement {
                     aruco: self.params.camera.clone(),
                     landmarks: self.landmarks.clone(),
                     rgbd: if use_rgbd { self.params.rgbd.clone() } else { None },
+                    reading_period_ns: 0,
                 }),
                 ..Sensors::default()
             },

@@ -1,0 +1,209 @@
+//! The authority study's parameters as an experiment writes them, and their validation.
+
+use crate::error::InputError;
+use crate::schema::{Experiment, InitialSigma, check_file_name, non_negative, positive};
+use locus_robots::authority::{Approach, FrenetPath, Guard, PathFollower, Policy, User, UserModel};
+use locus_robots::kinematics::Body;
+use locus_worlds::Pose;
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the authority-sharing study (thesis ch. 5).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AuthorityParams {
+    /// The desired path: a polyline smoothed with circular corners.
+    pub path: PathSpec,
+    /// The deployed landmarks.
+    pub landmarks: LandmarkSpec,
+    /// The walker: its odometry model (a FriWalk: `E` and the period `t_s`).
+    pub body: Body,
+    /// The landmark camera (SDA, mount, miss probability, pose-fix covariance `N`).
+    #[serde(default)]
+    pub camera: locus_sensors::camera::ArucoCamera,
+    /// The initial estimate's 1-sigma error (the walker starts at the path's start).
+    #[serde(default)]
+    pub initial_sigma: InitialSigma,
+    /// The law (5.5): `kappa_x`, `kappa` and the approach angle.
+    #[serde(default = "default_follower")]
+    pub follower: PathFollower,
+    /// The hysteresis of (5.14); for the baselines it is still evaluated and reported.
+    pub guard: Guard,
+    /// The policies compared (each on the same noise).
+    pub policies: Vec<PolicyEntry>,
+    /// The users compared.
+    pub users: Vec<UserEntry>,
+    /// Camera reading periods `Delta t` compared, s (0: every encoder sample).
+    #[serde(default = "default_reading_periods_s")]
+    pub reading_periods_s: Vec<f64>,
+    /// The users' pushing speed, m/s (default 0.5).
+    #[serde(default = "default_speed_mps")]
+    pub speed_mps: f64,
+    /// Largest `|omega|` the actuators give, rad/s (default 1).
+    #[serde(default = "default_omega_max_radps")]
+    pub omega_max_radps: f64,
+    /// Half-width of the goal gate, m (default 0.5): a walk ends when the walker crosses the
+    /// finish line (the normal to the path at its end); the goal is reached when it crosses
+    /// it within this distance of the path's end.
+    #[serde(default = "default_goal_radius_m")]
+    pub goal_radius_m: f64,
+    /// Controller rate, Hz (default 20).
+    #[serde(default = "default_control_rate_hz")]
+    pub control_rate_hz: f64,
+}
+
+fn default_follower() -> PathFollower {
+    PathFollower { kappa_x: 1.0, kappa: 0.5, approach: Approach::default() }
+}
+fn default_reading_periods_s() -> Vec<f64> {
+    vec![0.0]
+}
+fn default_speed_mps() -> f64 {
+    0.5
+}
+fn default_omega_max_radps() -> f64 {
+    1.0
+}
+fn default_goal_radius_m() -> f64 {
+    0.5
+}
+fn default_control_rate_hz() -> f64 {
+    20.0
+}
+
+/// The desired path.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathSpec {
+    /// The start pose (the walker starts here).
+    pub start: Pose,
+    /// The points after the start.
+    pub points: Vec<[f64; 2]>,
+    /// Radius of the corner arcs, m (default 1).
+    #[serde(default = "default_corner_radius_m")]
+    pub corner_radius_m: f64,
+}
+
+fn default_corner_radius_m() -> f64 {
+    1.0
+}
+
+impl PathSpec {
+    /// The smoothed path.
+    pub fn build(&self) -> Result<FrenetPath, InputError> {
+        FrenetPath::through(&self.start, &self.points, self.corner_radius_m)
+            .map_err(|e| InputError::field("study.path", e.to_string()))
+    }
+}
+
+/// Where the landmarks are.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum LandmarkSpec {
+    /// Listed positions, m.
+    Points(Vec<[f64; 2]>),
+    /// On the path every `spacing_m` (thesis 5.3: one always in view of a walker on the path).
+    AlongPath {
+        /// m.
+        spacing_m: f64,
+    },
+}
+
+/// A named policy.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyEntry {
+    /// Name in outputs.
+    pub name: String,
+    /// The policy.
+    pub policy: Policy,
+}
+
+/// A named user model.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UserEntry {
+    /// Name in outputs.
+    pub name: String,
+    /// The model.
+    pub model: UserModel,
+}
+
+impl AuthorityParams {
+    /// Checks every value that does not need the world.
+    pub(crate) fn validate(&self, _exp: &Experiment) -> Result<(), InputError> {
+        let field = |f: &str, e: locus_sensors::ParamError| InputError::field(format!("{f}.{}", e.field), e.message);
+        self.body.validate().map_err(|e| field("study.body", e))?;
+        if !matches!(self.body, Body::FriWalk(_)) {
+            return Err(InputError::field(
+                "study.body",
+                "the authority study models the FriWalk walker (thesis 5.1): use `FriWalk(...)`",
+            ));
+        }
+        self.camera.validate().map_err(|e| InputError::field(format!("study.camera.{}", e.field), e.message))?;
+        self.follower.validate().map_err(|e| field("study.follower", e))?;
+        self.guard.validate().map_err(|e| field("study.guard", e))?;
+        non_negative("study.initial_sigma.x_m", self.initial_sigma.x_m)?;
+        non_negative("study.initial_sigma.y_m", self.initial_sigma.y_m)?;
+        non_negative("study.initial_sigma.theta_rad", self.initial_sigma.theta_rad)?;
+        let path = self.path.build()?;
+        // The walker must be able to travel the path: it is at least a body length long.
+        let body_m = 2.0 * self.body.radius_m();
+        if path.length_m() < body_m {
+            return Err(InputError::field(
+                "study.path",
+                format!("is {:.2} m long, shorter than the {body_m:.2} m walker", path.length_m()),
+            ));
+        }
+        match &self.landmarks {
+            LandmarkSpec::Points(p) => {
+                if let Some(i) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
+                    return Err(InputError::field(format!("study.landmarks[{i}]"), "must be finite"));
+                }
+            }
+            LandmarkSpec::AlongPath { spacing_m } => positive("study.landmarks.spacing_m", *spacing_m)?,
+        }
+        if self.policies.is_empty() {
+            return Err(InputError::field("study.policies", "must list at least one policy"));
+        }
+        for (i, p) in self.policies.iter().enumerate() {
+            check_file_name(&format!("study.policies[{i}].name"), &p.name)?;
+            if self.policies[..i].iter().any(|o| o.name == p.name) {
+                return Err(InputError::field(
+                    format!("study.policies[{i}].name"),
+                    format!("policy name {:?} is used twice", p.name),
+                ));
+            }
+            p.policy.validate().map_err(|e| field(&format!("study.policies[{i}].policy"), e))?;
+        }
+        if self.users.is_empty() {
+            return Err(InputError::field("study.users", "must list at least one user"));
+        }
+        for (i, u) in self.users.iter().enumerate() {
+            check_file_name(&format!("study.users[{i}].name"), &u.name)?;
+            if self.users[..i].iter().any(|o| o.name == u.name) {
+                return Err(InputError::field(
+                    format!("study.users[{i}].name"),
+                    format!("user name {:?} is used twice", u.name),
+                ));
+            }
+            User::new(u.model, self.speed_mps).validate().map_err(|e| {
+                if e.field == "speed_mps" { field("study", e) } else { field(&format!("study.users[{i}].model"), e) }
+            })?;
+        }
+        if self.reading_periods_s.is_empty() {
+            return Err(InputError::field("study.reading_periods_s", "must list at least one period (0: every frame)"));
+        }
+        for (i, p) in self.reading_periods_s.iter().enumerate() {
+            non_negative(&format!("study.reading_periods_s[{i}]"), *p)?;
+            if *p > 3600.0 {
+                return Err(InputError::field(format!("study.reading_periods_s[{i}]"), "must be at most 3600 s"));
+            }
+        }
+        positive("study.omega_max_radps", self.omega_max_radps)?;
+        positive("study.goal_radius_m", self.goal_radius_m)?;
+        positive("study.control_rate_hz", self.control_rate_hz)?;
+        if self.control_rate_hz > 1000.0 {
+            return Err(InputError::field("study.control_rate_hz", "must be at most 1000 Hz"));
+        }
+        Ok(())
+    }
+}
