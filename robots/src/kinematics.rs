@@ -14,6 +14,7 @@
 //! native coordinates, so `process_noise = B E B^T` is consistent.
 
 use locus_sensors::params::{self, ParamError};
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_worlds::{Pose, wrap_angle};
 use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector3};
 use rand_distr::{Distribution, StandardNormal, StandardUniform};
@@ -142,6 +143,36 @@ pub struct Unicycle {
 }
 
 impl Unicycle {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "body.unicycle",
+        about: "A differential-drive robot with wheel encoders (thesis 6.4): `Unicycle(...)`.",
+        shape: Shape::Fields(&[
+            Field::required(
+                "wheel_radius_left_m",
+                "number",
+                "m",
+                "Radius of the left wheel (converts encoder ticks to metres).",
+            ),
+            Field::required("wheel_radius_right_m", "number", "m", "Radius of the right wheel."),
+            Field::required("track_width_m", "number", "m", "Distance `b` between the wheel contact points."),
+            Field::required(
+                "k_left_sqrt_m",
+                "number",
+                "m^(1/2)",
+                "Encoder noise `k_L` of (6.7): the left reading's variance is k_L^2 |L| (thesis 6.5: 0.004).",
+            ),
+            Field::required("k_right_sqrt_m", "number", "m^(1/2)", "Encoder noise `k_R` of (6.7), of the right wheel."),
+            Field::optional(
+                "encoder_ticks_per_rev",
+                "integer",
+                "",
+                "not quantised",
+                "Encoder ticks per wheel revolution (>= 1): readings are whole ticks.",
+            ),
+        ]),
+    };
+
     /// Checks every field.
     pub fn validate(&self) -> Result<(), ParamError> {
         params::positive("wheel_radius_left_m", self.wheel_radius_left_m)?;
@@ -265,6 +296,51 @@ impl Default for FriWalk {
 }
 
 impl FriWalk {
+    /// Its section of the experiment reference; the defaults are `FriWalk::default()`.
+    pub const REFERENCE: Section = Section {
+        name: "body.friwalk",
+        about: "The FriWalk smart walker (thesis 4.1.2), velocity inputs with noise `E`: `FriWalk(...)`, \
+                every field defaulting to Table 4.4.",
+        shape: Shape::Fields(&[
+            Field::with_default("track_width_m", "number", "m", "0.6", "Distance between the rear wheels."),
+            Field::with_default(
+                "wheel_radius_m",
+                "number",
+                "m",
+                "0.1",
+                "Rear wheel radius (converts wheel rates to velocities).",
+            ),
+            Field::with_default(
+                "sigma_v2_m2ps2",
+                "number",
+                "m^2/s^2",
+                "0.00002",
+                "`sigma_v^2` of `E` (Table 4.4: 20 mm^2/s^2).",
+            ),
+            Field::with_default(
+                "sigma_omega2_rad2ps2",
+                "number",
+                "rad^2/s^2",
+                "0.00002",
+                "`sigma_omega^2` of `E` (Table 4.4: 20 mrad^2/s^2).",
+            ),
+            Field::with_default(
+                "sigma_v_omega",
+                "number",
+                "m*rad/s^2",
+                "0.000002",
+                "`sigma_v_omega` of `E` (Table 4.4); |sigma_v_omega| <= sqrt(sigma_v2 * sigma_omega2).",
+            ),
+            Field::with_default(
+                "odometry_period_s",
+                "number",
+                "s",
+                "0.2",
+                "Period `t_s` at which `E` was calibrated; also the default encoder period.",
+            ),
+        ]),
+    };
+
     /// Checks every field; `E` must be positive semi-definite.
     pub fn validate(&self) -> Result<(), ParamError> {
         params::positive("track_width_m", self.track_width_m)?;
@@ -379,6 +455,16 @@ pub enum Body {
 }
 
 impl Body {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "body",
+        about: "A robot's kinematics and odometry noise model: `body:` of a robot or of a placement study.",
+        shape: Shape::Variants(&[
+            Variant::section("Unicycle", "body.unicycle", "Differential drive with wheel encoders (thesis 6.4)."),
+            Variant::section("FriWalk", "body.friwalk", "The FriWalk smart walker (thesis 4.1.2)."),
+        ]),
+    };
+
     /// A short stable name: `"unicycle"` or `"friwalk"`.
     pub fn kind(&self) -> &'static str {
         match self {

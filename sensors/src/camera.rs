@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::PoseFix;
 use crate::params::{ParamError, finite, non_negative, positive};
+use crate::reference::{Field, Section, Shape};
 
 /// Points this close (metres) outside the SDA still count as inside, so that the corners and
 /// edges computed in floating point belong to it. Same value as the world's boundary tolerance:
@@ -69,6 +70,22 @@ pub struct Sda {
 }
 
 impl Sda {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "sensor.sda",
+        about: "A camera's sensor detection area: a trapezoid in the camera frame, x forward (thesis Fig. 4.2).",
+        shape: Shape::Fields(&[
+            Field::required("r_min_m", "number", "m", "Nearest detection distance `r` along the optical axis, >= 0."),
+            Field::required(
+                "r_max_m",
+                "number",
+                "m",
+                "Farthest detection distance `R` (a straight far edge), > r_min_m.",
+            ),
+            Field::required("aperture_rad", "number", "rad", "Full aperture angle `alpha`, in (0, pi)."),
+        ]),
+    };
+
     /// Checks `0 <= r_min_m < r_max_m` (finite) and `0 < aperture_rad < pi`.
     pub fn validate(&self) -> Result<(), ParamError> {
         non_negative("r_min_m", self.r_min_m)?;
@@ -163,6 +180,30 @@ pub struct CameraMount {
 }
 
 impl CameraMount {
+    /// Its section of the experiment reference. The defaults are those of a mount written
+    /// `mount: (...)`; an omitted `mount` is the camera's own (see `sensor.aruco`).
+    pub const REFERENCE: Section = Section {
+        name: "sensor.mount",
+        about: "Where a camera sits on the body: offset and yaw in the body frame (x forward, y left).",
+        shape: Shape::Fields(&[
+            Field::with_default(
+                "x_m",
+                "number",
+                "m",
+                "0.0",
+                "Forward offset from the body origin (mid-point of the rear axle).",
+            ),
+            Field::with_default("y_m", "number", "m", "0.0", "Leftward offset from the body origin."),
+            Field::with_default(
+                "theta_rad",
+                "number",
+                "rad",
+                "0.0",
+                "Yaw of the optical axis relative to the body's x axis.",
+            ),
+        ]),
+    };
+
     /// Checks that every field is finite.
     pub fn validate(&self) -> Result<(), ParamError> {
         finite("x_m", self.x_m)?;
@@ -201,6 +242,20 @@ pub struct PoseCovariance {
 }
 
 impl PoseCovariance {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "sensor.covariance",
+        about: "The covariance `N` of a landmark pose fix `[x, y, theta]` (thesis (4.3)): its six distinct entries.",
+        shape: Shape::Fields(&[
+            Field::required("sigma_x2_m2", "number", "m^2", "Variance of x."),
+            Field::required("sigma_y2_m2", "number", "m^2", "Variance of y."),
+            Field::required("sigma_theta2_rad2", "number", "rad^2", "Variance of theta."),
+            Field::required("sigma_xy_m2", "number", "m^2", "Covariance of x and y."),
+            Field::required("sigma_xtheta_m_rad", "number", "m*rad", "Covariance of x and theta."),
+            Field::required("sigma_ytheta_m_rad", "number", "m*rad", "Covariance of y and theta."),
+        ]),
+    };
+
     /// Thesis Table 4.4 (measured on the FriWalk) in SI: 34 cm^2, 30 cm^2, 0.001 rad^2,
     /// -2 mm^2, -1 mm*mrad, -8 mm*mrad.
     pub fn table_4_4() -> Self {
@@ -461,6 +516,43 @@ impl Default for ArucoCamera {
 }
 
 impl ArucoCamera {
+    /// Its section of the experiment reference; the defaults are [`ArucoCamera::friwalk`].
+    pub const REFERENCE: Section = Section {
+        name: "sensor.aruco",
+        about: "The ArUco landmark camera (thesis 4.1.2); every field defaults to the FriWalk's (Table 4.4).",
+        shape: Shape::Fields(&[
+            Field::with_default(
+                "sda",
+                "sensor.sda",
+                "",
+                "(r_min_m: 1.15, r_max_m: 2.7, aperture_rad: 0.78)",
+                "Where landmarks are detected, in the camera frame.",
+            ),
+            Field::with_default(
+                "mount",
+                "sensor.mount",
+                "",
+                "(x_m: 0.8, y_m: 0.0, theta_rad: 0.0)",
+                "Pose of the camera on the body (default 0.8 m ahead of the rear axle, looking forward).",
+            ),
+            Field::with_default(
+                "miss_probability",
+                "number",
+                "",
+                "0.0",
+                "Probability `varsigma_f` in [0, 1] that a landmark in view is not detected (thesis 4.6.2).",
+            ),
+            Field::with_default(
+                "covariance",
+                "sensor.covariance",
+                "",
+                "(sigma_x2_m2: 0.0034, sigma_y2_m2: 0.003, sigma_theta2_rad2: 0.001, sigma_xy_m2: -0.000002, \
+                 sigma_xtheta_m_rad: -0.000001, sigma_ytheta_m_rad: -0.000008)",
+                "Covariance `N` of the pose fix a detection gives (Table 4.4).",
+            ),
+        ]),
+    };
+
     /// The FriWalk's PlayStation Eye as measured in thesis Table 4.4: r = 1.15 m, R = 2.70 m,
     /// alpha = 0.78 rad, `N` of Table 4.4, no missed detections, mounted at
     /// [`FRIWALK_CAMERA_MOUNT`].

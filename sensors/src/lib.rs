@@ -9,6 +9,7 @@
 pub mod camera;
 pub mod model;
 pub mod params;
+pub mod reference;
 pub mod rgbd;
 pub mod uwb;
 

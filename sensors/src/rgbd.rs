@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::MeasurementModel;
 use crate::camera::{CameraFrame, CameraMount, FRIWALK_CAMERA_MOUNT, SDA_TOLERANCE_M, Sda};
 use crate::params::{ParamError, positive};
+use crate::reference::{Field, Section, Shape};
 
 /// Fractions of the face's part inside the SDA tested for line of sight, middle first (the
 /// most likely to be clear); the ends are avoided because they touch neighbouring solids.
@@ -106,6 +107,42 @@ impl WallLine {
 }
 
 impl RgbdCamera {
+    /// Its section of the experiment reference; the defaults are [`RgbdCamera::table_4_5`].
+    pub const REFERENCE: Section = Section {
+        name: "sensor.rgbd",
+        about: "A front RGB-D camera measuring wall faces as lines `(rho, phi)` (thesis 4.6.1); defaults: Table 4.5.",
+        shape: Shape::Fields(&[
+            Field::with_default(
+                "sda",
+                "sensor.sda",
+                "",
+                "(r_min_m: 0.8, r_max_m: 2.5, aperture_rad: 1.0471975511965976)",
+                "Where walls are seen, in the camera frame (default r = 0.8 m, R = 2.5 m, alpha = pi/3).",
+            ),
+            Field::with_default(
+                "mount",
+                "sensor.mount",
+                "",
+                "(x_m: 0.8, y_m: 0.0, theta_rad: 0.0)",
+                "Pose of the camera on the body (default 0.8 m ahead of the rear axle, looking forward).",
+            ),
+            Field::with_default(
+                "sigma_rho_m",
+                "number",
+                "m",
+                "0.05",
+                "Standard deviation of `rho`, the distance to the wall's line (> 0).",
+            ),
+            Field::with_default(
+                "sigma_phi_rad",
+                "number",
+                "rad",
+                "0.17",
+                "Standard deviation of `phi`, the wall's direction (> 0).",
+            ),
+        ]),
+    };
+
     /// Thesis Table 4.5: r = 0.8 m, R = 2.5 m, alpha = pi/3, sigma_rho = 50 mm,
     /// sigma_phi = 0.17 rad, mounted at [`FRIWALK_CAMERA_MOUNT`] (the thesis gives no offset).
     pub fn table_4_5() -> Self {

@@ -8,6 +8,8 @@ use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::reference::{Field, Section, Shape};
+
 use crate::params::{ParamError, non_negative};
 
 /// Speed of light in vacuum, m/s.
@@ -72,6 +74,29 @@ fn chips_to_ns(chips: u64) -> u64 {
 }
 
 impl Phy {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "radio.phy",
+        about: "The DW1000 PHY settings: they set every frame's airtime.",
+        shape: Shape::Fields(&[
+            Field::with_default("data_rate", "Kbps110 | Kbps850 | Mbps6_8", "", "Mbps6_8", "Data rate of the payload."),
+            Field::with_default(
+                "prf",
+                "Mhz16 | Mhz64",
+                "",
+                "Mhz64",
+                "Pulse repetition frequency (sets the preamble symbol length).",
+            ),
+            Field::with_default(
+                "preamble_symbols",
+                "integer",
+                "",
+                "128",
+                "Preamble length in symbols: 64, 128, 256, 512, 1024, 1536, 2048 or 4096.",
+            ),
+        ]),
+    };
+
     /// Err unless `preamble_symbols` is one the DW1000 supports.
     pub fn validate(&self) -> Result<(), ParamError> {
         if SUPPORTED_PREAMBLES.contains(&self.preamble_symbols) {
@@ -282,6 +307,36 @@ impl Default for RangeErrorModel {
 }
 
 impl RangeErrorModel {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "radio.errors",
+        about: "Range errors: Gaussian noise of variance nu (thesis (6.8)), clock drift, NLOS bias.",
+        shape: Shape::Fields(&[
+            Field::with_default(
+                "variance_m2",
+                "number",
+                "m^2",
+                "0.01",
+                "Variance `nu` of the Gaussian ranging noise (thesis 6.5: 0.01).",
+            ),
+            Field::with_default(
+                "clock_offset_ppm",
+                "number",
+                "ppm",
+                "0.0",
+                "Each device's crystal offset is drawn uniformly in [-x, +x] per run (at most 100).",
+            ),
+            Field::with_default(
+                "nlos_bias_m",
+                "number",
+                "m",
+                "0.3",
+                "Mean positive bias added when the anchor-tag ray crosses a wall.",
+            ),
+            Field::with_default("nlos_extra_variance_m2", "number", "m^2", "0.01", "Extra ranging variance in NLOS."),
+        ]),
+    };
+
     /// All fields finite and `>= 0` (a variance of 0 is allowed), `clock_offset_ppm <= 100`
     /// (beyond that no crystal meets the 802.15.4 +-20 ppm spec by a wide margin).
     pub fn validate(&self) -> Result<(), ParamError> {
@@ -385,6 +440,17 @@ impl Default for EnergyModel {
 }
 
 impl EnergyModel {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "radio.energy",
+        about: "A tag's energy model (default: a measured STM32 + DW1000 board, MCU included).",
+        shape: Shape::Fields(&[
+            Field::with_default("tx_current_ma", "number", "mA", "59.0", "Current while transmitting."),
+            Field::with_default("rx_current_ma", "number", "mA", "196.0", "Current while the receiver is on."),
+            Field::with_default("supply_v", "number", "V", "3.3", "Supply voltage."),
+        ]),
+    };
+
     /// All fields finite and `>= 0`.
     pub fn validate(&self) -> Result<(), ParamError> {
         non_negative("tx_current_ma", self.tx_current_ma)?;

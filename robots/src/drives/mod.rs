@@ -16,6 +16,7 @@ use crate::authority::{Authority, ControlSample};
 use crate::estimators::Estimator;
 use crate::kinematics::{arc_step, sinc};
 use locus_sensors::params::{self, ParamError};
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_worlds::paths::RecordedPath;
 use locus_worlds::{Pose, wrap_angle};
 use nalgebra::Matrix3;
@@ -539,6 +540,84 @@ impl DriveSpec {
     /// `R (sqrt 2 - 1) = 0.21 m` of the polyline vertex, i.e. inside a typical 1 m corridor
     /// margin, taken at `sqrt(0.5 m/s^2 * 0.5 m) = 0.5 m/s`.
     pub const DEFAULT_CORNER_RADIUS_M: f64 = 0.5;
+
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "drive",
+        about: "How a robot moves: `drive:` of a robot. Every drive starts at the robot's `start` pose.",
+        shape: Shape::Variants(&[
+            Variant::fields(
+                "Straight",
+                &[
+                    Field::required("speed_mps", "number", "m/s", "Speed (> 0)."),
+                    Field::optional("length_m", "number", "m", "unbounded", "Distance driven, then stop (> 0)."),
+                ],
+                "Straight ahead along the start heading.",
+            ),
+            Variant::fields(
+                "Circle",
+                &[
+                    Field::required("radius_m", "number", "m", "Radius (> 0)."),
+                    Field::required("speed_mps", "number", "m/s", "Speed (> 0)."),
+                    Field::with_default(
+                        "clockwise",
+                        "bool",
+                        "",
+                        "false",
+                        "Turn clockwise instead of counter-clockwise.",
+                    ),
+                ],
+                "A circle through the start, tangent to its heading.",
+            ),
+            Variant::fields(
+                "FigureEight",
+                &[
+                    Field::required("lobe_radius_m", "number", "m", "Radius of each lobe (> 0)."),
+                    Field::required("speed_mps", "number", "m/s", "Speed (> 0)."),
+                ],
+                "Two circles tangent at the start: a full left lobe, then a full right lobe, repeating.",
+            ),
+            Variant::fields(
+                "Waypoints",
+                &[
+                    Field::required(
+                        "points",
+                        "[[x, y], ...]",
+                        "m",
+                        "Waypoints after the start position (at least one).",
+                    ),
+                    Field::required("max_speed_mps", "number", "m/s", "Speed limit (> 0)."),
+                    Field::with_default(
+                        "max_forward_accel_mps2",
+                        "number",
+                        "m/s^2",
+                        "0.5",
+                        "Forward acceleration limit (thesis 6.5).",
+                    ),
+                    Field::with_default(
+                        "max_lateral_accel_mps2",
+                        "number",
+                        "m/s^2",
+                        "0.5",
+                        "Lateral acceleration limit in curves (thesis 6.5).",
+                    ),
+                    Field::with_default(
+                        "corner_radius_m",
+                        "number",
+                        "m",
+                        "0.5",
+                        "Radius of the arcs replacing the corners.",
+                    ),
+                ],
+                "Through the points with rounded corners at a time-optimal speed, tracked in closed loop.",
+            ),
+            Variant::fields(
+                "Replay",
+                &[Field::required("path_id", "integer", "", "Id of the recorded path (the EWAP pedestrian id).")],
+                "Follow a recorded path of an `Ewap` world; the robot starts on it (no `start`).",
+            ),
+        ]),
+    };
 
     /// Checks every field.
     pub fn validate(&self) -> Result<(), ParamError> {

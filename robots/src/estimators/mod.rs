@@ -14,6 +14,7 @@ pub use ukf::Ukf;
 use crate::kinematics::{Body, OdometryInput};
 use locus_sensors::MeasurementModel;
 use locus_sensors::params::{self, ParamError};
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_worlds::{Pose, wrap_angle};
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -62,6 +63,44 @@ impl EstimatorSpec {
     /// state, so every mean and covariance loses about six significant digits to cancellation
     /// while the filter becomes practically an EKF; 0.1 keeps the weights at -99 / 16.7.
     pub const DEFAULT_ALPHA: f64 = 0.1;
+
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "estimator",
+        about: "A pose estimator fed with the robot's odometry: an entry of `estimators: [...]`.",
+        shape: Shape::Variants(&[
+            Variant::unit("Ekf", "Extended Kalman filter (thesis 2.2.2), Joseph-form update."),
+            Variant::fields(
+                "Ukf",
+                &[
+                    Field::with_default(
+                        "alpha",
+                        "number",
+                        "",
+                        "0.1",
+                        "Spread of the sigma points, in (0, 1] (0.1: FilterPy's examples; 1e-3 loses six digits).",
+                    ),
+                    Field::with_default(
+                        "beta",
+                        "number",
+                        "",
+                        "2.0",
+                        "Prior knowledge of the distribution; 2 is optimal for a Gaussian.",
+                    ),
+                    Field::with_default("kappa", "number", "", "0.0", "Secondary scaling; 3 + kappa > 0."),
+                    Field::with_default(
+                        "redraw_sigma_points",
+                        "bool",
+                        "",
+                        "false",
+                        "Redraw sigma points from the predicted (x, P) before an update (`false`: reuse the propagated ones, as FilterPy 1.4.5).",
+                    ),
+                ],
+                "Unscented Kalman filter, Merwe scaled sigma points (thesis Algorithm 3; FilterPy 1.4.5); `Ukf()` for the defaults.",
+            ),
+            Variant::unit("Nbe", "Non-Bayesian estimator (thesis 4.1.3): dead reckoning, reset to pose fixes."),
+        ]),
+    };
 
     /// The UKF with every parameter at its default.
     pub fn ukf_default() -> Self {
