@@ -11,6 +11,7 @@ use crate::studies::StudySpec;
 use locus_robots::drives::DriveSpec;
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::kinematics::Body;
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_worlds::Pose;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -57,6 +58,62 @@ fn default_log_period_s() -> f64 {
     0.1
 }
 
+impl Experiment {
+    /// Its section of the experiment reference (`locus schema experiment`).
+    pub const REFERENCE: Section = Section {
+        name: "experiment",
+        about: "An experiment file: one RON struct `(name: ..., ...)` saying what to simulate, how often, what to measure.",
+        shape: Shape::Fields(&[
+            Field::required(
+                "name",
+                "string",
+                "",
+                "Short name (letters, digits, `_`, `-`); the default output directory is `out/<name>`.",
+            ),
+            Field::with_default(
+                "description",
+                "string",
+                "",
+                "\"\"",
+                "One line saying what the experiment shows (for `locus list`).",
+            ),
+            Field::required("seed", "integer", "", "The experiment seed; every random stream derives from it."),
+            Field::required("runs", "integer", "", "Number of Monte Carlo runs (1 to 1000000)."),
+            Field::required("world", "world", "", "The world the robots move in."),
+            Field::required("duration_s", "number", "s", "Simulated duration of one run (> 0)."),
+            Field::with_default("physics_tick_s", "number", "s", "0.01", "Physics tick, 0.1 ms to 0.1 s."),
+            Field::with_default(
+                "log_period_s",
+                "number",
+                "s",
+                "0.1",
+                "Telemetry and metric sample period (at least 1 ms).",
+            ),
+            Field::required(
+                "robots",
+                "[robot, ...]",
+                "",
+                "The robots (at least one, except for a placement study, which brings its own platform).",
+            ),
+            Field::optional(
+                "radio",
+                "radio",
+                "",
+                "no radio",
+                "The UWB radio system (anchors come from the world); needed by the tracking study.",
+            ),
+            Field::required("study", "study", "", "What to measure and report."),
+            Field::with_default(
+                "quick",
+                "quick",
+                "",
+                "()",
+                "Overrides applied by `--quick` (a run of seconds for CI and smoke tests).",
+            ),
+        ]),
+    };
+}
+
 /// Where the world comes from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum WorldSource {
@@ -68,6 +125,27 @@ pub enum WorldSource {
     /// experiment file or, written `$LOCUS_DATA/...`, to the datasets root (see
     /// [`crate::data`]); its recorded paths are available to `Replay` drives.
     Ewap(String),
+}
+
+impl WorldSource {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "world",
+        about: "Where the world (walls, obstacles, rooms, UWB anchors) comes from: `world:` of the experiment.",
+        shape: Shape::Variants(&[
+            Variant::value(
+                "Builtin",
+                "string",
+                "A built-in world by name: uwb_arena, uwb_hall, corridor, floor, rfid_corridor (worlds/maps/).",
+            ),
+            Variant::value("File", "string", "A RON map file, relative to the experiment file."),
+            Variant::value(
+                "Ewap",
+                "string",
+                "An EWAP dataset directory (`obsmat.txt`, `map.xml`), relative or `$LOCUS_DATA/...`; for `Replay` drives.",
+            ),
+        ]),
+    };
 }
 
 /// Overrides for `--quick`.
@@ -83,6 +161,25 @@ pub struct Quick {
     /// At most this many paths in each path set of a placement study in quick mode.
     #[serde(default)]
     pub paths: Option<usize>,
+}
+
+impl Quick {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "quick",
+        about: "What `--quick` changes: `quick:` of the experiment (a run of seconds for CI and smoke tests).",
+        shape: Shape::Fields(&[
+            Field::optional("runs", "integer", "", "min(runs, 3)", "Monte Carlo runs in quick mode."),
+            Field::optional("duration_s", "number", "s", "min(duration_s, 10)", "Duration of a run in quick mode."),
+            Field::optional(
+                "paths",
+                "integer",
+                "",
+                "all paths",
+                "At most this many paths in each path set of a placement study in quick mode.",
+            ),
+        ]),
+    };
 }
 
 /// One robot.
@@ -120,6 +217,65 @@ fn default_control_rate_hz() -> f64 {
     100.0
 }
 
+impl RobotEntry {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "robot",
+        about: "One robot: an entry of the experiment's `robots: [...]`.",
+        shape: Shape::Fields(&[
+            Field::required(
+                "name",
+                "string",
+                "",
+                "Unique name (letters, digits, `_`, `-`): it names the robot's output files.",
+            ),
+            Field::required("body", "body", "", "Kinematics and odometry model."),
+            Field::optional(
+                "start",
+                "pose",
+                "",
+                "Replay only",
+                "True initial pose; required except for `Replay` drives, which start on their path.",
+            ),
+            Field::required("drive", "drive", "", "How it moves."),
+            Field::with_default(
+                "estimators",
+                "[estimator, ...]",
+                "",
+                "[Ukf()]",
+                "Estimators fed with the same odometry (at least one, each kind once).",
+            ),
+            Field::with_default(
+                "initial_sigma",
+                "robot.initial_sigma",
+                "",
+                "(x_m: 0.01, y_m: 0.01, theta_rad: 0.01)",
+                "Standard deviations of the initial estimate error (the initial covariance is diagonal).",
+            ),
+            Field::optional(
+                "odometry_rate_hz",
+                "number",
+                "Hz",
+                "from the body",
+                "Encoder sample rate (absent: 100 Hz for a unicycle, 1/odometry_period_s for a FriWalk).",
+            ),
+            Field::with_default("control_rate_hz", "number", "Hz", "100.0", "Controller rate (at most 10 kHz)."),
+        ]),
+    };
+}
+
+/// The section of [`Pose`] (`locus_worlds`, which is below the crate that defines the
+/// reference's types, so its section is kept here, where the experiment uses it).
+pub const POSE_REFERENCE: Section = Section {
+    name: "pose",
+    about: "A planar pose in the world frame (x right, y up, theta from +x counter-clockwise): a robot's `start`.",
+    shape: Shape::Fields(&[
+        Field::required("x_m", "number", "m", "x of the mid-point of the rear axle."),
+        Field::required("y_m", "number", "m", "y of the mid-point of the rear axle."),
+        Field::required("theta_rad", "number", "rad", "Heading, from +x, counter-clockwise."),
+    ]),
+};
+
 /// Standard deviations of the initial estimate error.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -137,6 +293,19 @@ impl Default for InitialSigma {
     fn default() -> Self {
         Self { x_m: 0.01, y_m: 0.01, theta_rad: 0.01 }
     }
+}
+
+impl InitialSigma {
+    /// Its section of the experiment reference (the default of the whole is the robot's).
+    pub const REFERENCE: Section = Section {
+        name: "robot.initial_sigma",
+        about: "Standard deviations of a robot's initial estimate error: `initial_sigma:` of a robot.",
+        shape: Shape::Fields(&[
+            Field::required("x_m", "number", "m", "Along x (>= 0)."),
+            Field::required("y_m", "number", "m", "Along y (>= 0)."),
+            Field::required("theta_rad", "number", "rad", "Of the heading (>= 0)."),
+        ]),
+    };
 }
 
 /// The UWB radio system as an experiment writes it (anchors are the world's).
@@ -190,6 +359,62 @@ fn default_path_loss_exponent() -> f64 {
     2.0
 }
 
+impl RadioSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "radio",
+        about: "The UWB radio system (DW1000 tags on the robots, the world's anchors): `radio:` of the experiment.",
+        shape: Shape::Fields(&[
+            Field::with_default(
+                "phy",
+                "radio.phy",
+                "",
+                "()",
+                "DW1000 PHY: 6.8 Mbit/s, 64 MHz PRF, 128-symbol preamble.",
+            ),
+            Field::with_default(
+                "twr",
+                "SsTwr | DsTwr",
+                "",
+                "SsTwr",
+                "Two-way ranging: single-sided (as the thesis), or double-sided (cancels most clock drift).",
+            ),
+            Field::with_default(
+                "reply_delay_us",
+                "number",
+                "us",
+                "338.4615",
+                "Reply delay, RMARKER to RMARKER (330 UWB microseconds, Decawave's SS-TWR example).",
+            ),
+            Field::with_default("access", "radio.access", "", "Aloha", "Channel access."),
+            Field::with_default("range_max_m", "number", "m", "30.0", "Radio range."),
+            Field::optional(
+                "capture_threshold_db",
+                "number",
+                "dB",
+                "no capture",
+                "A frame survives an overlap this much stronger than it (absent: any audible overlap destroys it).",
+            ),
+            Field::with_default(
+                "path_loss_exponent",
+                "number",
+                "",
+                "2.0",
+                "Path-loss exponent of the capture comparison (2: free space).",
+            ),
+            Field::with_default("errors", "radio.errors", "", "()", "Range errors (noise nu, clock offsets, NLOS)."),
+            Field::with_default("energy", "radio.energy", "", "()", "Tag energy model."),
+            Field::optional(
+                "retry_backoff_ms",
+                "number",
+                "ms",
+                "no backoff",
+                "After a round without a range, wait a random binary-exponential backoff of this base (<= 1000).",
+            ),
+        ]),
+    };
+}
+
 /// Channel access as written in an experiment.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub enum AccessSpec {
@@ -235,6 +460,54 @@ fn default_max_be() -> u32 {
 }
 fn default_max_backoffs() -> u32 {
     4
+}
+
+impl AccessSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "radio.access",
+        about: "How tags share the channel: `access:` of the radio or of a tracking variant.",
+        shape: Shape::Variants(&[
+            Variant::unit("Aloha", "Send when asked."),
+            Variant::fields(
+                "Csma",
+                &[
+                    Field::with_default(
+                        "cca_us",
+                        "number",
+                        "us",
+                        "16.0",
+                        "Channel assessment window (enough preamble symbols to detect one).",
+                    ),
+                    Field::optional("backoff_unit_us", "number", "us", "a poll's airtime", "Backoff unit."),
+                    Field::with_default("min_be", "integer", "", "3", "Initial backoff exponent (macMinBE)."),
+                    Field::with_default(
+                        "max_be",
+                        "integer",
+                        "",
+                        "5",
+                        "Largest backoff exponent (macMaxBE), min_be <= max_be <= 16.",
+                    ),
+                    Field::with_default(
+                        "max_backoffs",
+                        "integer",
+                        "",
+                        "4",
+                        "Busy channels before an exchange is dropped (macMaxCSMABackoffs).",
+                    ),
+                ],
+                "Listen before talk: IEEE 802.15.4 unslotted CSMA-CA, its defaults.",
+            ),
+            Variant::fields(
+                "Tdma",
+                &[
+                    Field::required("slot_us", "number", "us", "Slot length (at least one exchange)."),
+                    Field::optional("slots", "integer", "", "one per robot", "Slots per superframe."),
+                ],
+                "Time slots, each tag in its own.",
+            ),
+        ]),
+    };
 }
 
 /// A parsed experiment with the file it came from (for relative paths and error positions).

@@ -11,7 +11,9 @@
 //!
 //! [`StudySpec`] is the registry: the study section of an experiment file, and the only place
 //! that matches over studies. A new study is its folder, a variant with its arms in the
-//! matches below, and its experiments in [`crate::shipped`].
+//! matches below, its sections of the experiment reference (`params.rs`'s `REFERENCE`, listed
+//! in [`StudySpec::REFERENCE`] and [`StudySpec::reference`]), and its experiments in
+//! [`crate::shipped`].
 
 pub mod authority;
 pub mod consistency;
@@ -25,6 +27,7 @@ use crate::setup::Prepared;
 use authority::{AuthorityParams, AuthorityStudy};
 use consistency::{Consistency, ConsistencyParams};
 use locus_engine::Sink;
+use locus_sensors::reference::{Section, Shape, Variant};
 use placement::{Placement, PlacementParams};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -50,6 +53,29 @@ pub enum StudySpec {
 }
 
 impl StudySpec {
+    /// Its section of the experiment reference: one variant per study, whose fields are the
+    /// study's own section (in its folder's `params.rs`).
+    pub const REFERENCE: Section = Section {
+        name: "study",
+        about: "What to measure: `study:` of the experiment, one of the studies.",
+        shape: Shape::Variants(&[
+            Variant::section("Consistency", "study.consistency", "Odometry-only consistency of the estimators."),
+            Variant::section(
+                "Tracking",
+                "study.tracking",
+                "UWB tracking with triggered ranging rounds (thesis ch. 6).",
+            ),
+            Variant::section("Placement", "study.placement", "Landmark placement for a FriWalk (thesis ch. 4)."),
+        ]),
+    };
+
+    /// The studies' sections of the experiment reference: [`StudySpec::REFERENCE`], then each
+    /// study's own, from its folder (one entry per study, like the arms of the matches here).
+    pub fn reference() -> Vec<Section> {
+        let studies = [consistency::params::REFERENCE, tracking::params::REFERENCE, placement::params::REFERENCE];
+        std::iter::once(Self::REFERENCE).chain(studies.into_iter().flatten().copied()).collect()
+    }
+
     /// The study's name in outputs.
     pub fn name(&self) -> &'static str {
         match self {

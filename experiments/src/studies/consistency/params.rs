@@ -2,6 +2,7 @@
 
 use crate::error::InputError;
 use crate::schema::positive;
+use locus_sensors::reference::{Field, Section, Shape};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the consistency study.
@@ -17,6 +18,26 @@ pub struct ConsistencyParams {
 
 fn default_confidence() -> f64 {
     0.95
+}
+
+/// The consistency study's sections of the experiment reference.
+pub const REFERENCE: &[Section] = &[ConsistencyParams::REFERENCE];
+
+impl ConsistencyParams {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.consistency",
+        about: "Odometry-only consistency: do the predicted covariances match the real error? `Consistency(...)`.",
+        shape: Shape::Fields(&[
+            Field::required(
+                "lambda_m",
+                "number",
+                "m",
+                "Radius of the guarantee Pr[||e_xy|| < lambda] compared with its prediction.",
+            ),
+            Field::with_default("nees_confidence", "number", "", "0.95", "Confidence of the NEES bounds, in (0, 1)."),
+        ]),
+    };
 }
 
 impl ConsistencyParams {

@@ -3,6 +3,7 @@
 use crate::error::InputError;
 use crate::schema::{Experiment, WorldSource, positive};
 use locus_robots::kinematics::Body;
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the placement study.
@@ -65,6 +66,94 @@ fn default_random_repeats() -> usize {
     50
 }
 
+/// The placement study's sections of the experiment reference.
+pub const REFERENCE: &[Section] = &[PlacementParams::REFERENCE, PathSet::REFERENCE];
+
+impl PlacementParams {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.placement",
+        about: "Landmark placement (thesis ch. 4): fewest ArUco landmarks keeping u_p <= xi along every path. \
+                `Placement(...)`.",
+        shape: Shape::Fields(&[
+            Field::required("xi_m", "number", "m", "Target uncertainty `xi` (thesis: 0.8); at least u_p(N)."),
+            Field::required("body", "body", "", "The platform's odometry model: a `FriWalk(...)`."),
+            Field::with_default(
+                "camera",
+                "sensor.aruco",
+                "",
+                "()",
+                "The landmark camera: SDA, mount, miss probability, `N`.",
+            ),
+            Field::optional(
+                "rgbd",
+                "sensor.rgbd",
+                "",
+                "no RGB-D",
+                "An RGB-D camera measuring walls; clause generation then uses an EKF with it (thesis 4.6.1).",
+            ),
+            Field::with_default(
+                "compare_without_rgbd",
+                "bool",
+                "",
+                "false",
+                "With `rgbd`, also place without it (thesis Table 4.6's two rows).",
+            ),
+            Field::optional(
+                "candidate_spacing_m",
+                "number",
+                "m",
+                "from the SDA",
+                "Candidate lattice spacing, >= 0.05 (absent: from the SDA's inscribed circle).",
+            ),
+            Field::with_default(
+                "no_landmark_zones",
+                "[[[x, y], ...], ...]",
+                "m",
+                "[]",
+                "Polygons (at least 3 points each) where no landmark may be placed.",
+            ),
+            Field::required("paths", "study.placement.paths", "", "The paths the placement must serve."),
+            Field::optional(
+                "validation",
+                "study.placement.paths",
+                "",
+                "none",
+                "Held-out paths simulated with the chosen deployment (`Recorded` paths hold out their own).",
+            ),
+            Field::with_default(
+                "cover_counters",
+                "[integer, ...]",
+                "",
+                "[1]",
+                "Cover counters n to place for, each 1 to 100 (thesis Table 4.6: 1..7).",
+            ),
+            Field::optional(
+                "detection_confidence",
+                "number",
+                "",
+                "not used",
+                "With misses: find the smallest n with 1 - zeta(m_i, n) above this on every path (thesis (4.8)).",
+            ),
+            Field::with_default(
+                "exact_time_limit_s",
+                "number",
+                "s",
+                "10.0",
+                "Time limit of the exact MILP per cover counter (at most 3600).",
+            ),
+            Field::with_default(
+                "random_fractions",
+                "[number, ...]",
+                "",
+                "[]",
+                "Random-deployment densities, fractions of the candidates in (0, 1] (baseline of thesis Fig. 4.5).",
+            ),
+            Field::with_default("random_repeats", "integer", "", "50", "Random deployments per density (1 to 10000)."),
+        ]),
+    };
+}
+
 /// Where a placement study's paths come from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum PathSet {
@@ -120,6 +209,55 @@ fn default_corridor_room() -> String {
 }
 fn default_margin_m() -> f64 {
     0.5
+}
+
+impl PathSet {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.placement.paths",
+        about: "Where a placement study's paths come from: `paths:` and `validation:` of the study.",
+        shape: Shape::Variants(&[
+            Variant::fields(
+                "Planner",
+                &[
+                    Field::required("count", "integer", "", "Number of paths (1 to 100000)."),
+                    Field::with_default("speed_mps", "number", "m/s", "1.0", "Cruise speed."),
+                    Field::with_default(
+                        "seed_offset",
+                        "integer",
+                        "",
+                        "0",
+                        "Offset from the experiment seed (give validation sets another).",
+                    ),
+                ],
+                "Planner paths between random points of two different rooms (thesis 4.4.1).",
+            ),
+            Variant::fields(
+                "Corridor",
+                &[
+                    Field::required("count", "integer", "", "Number of paths (1 to 100000)."),
+                    Field::with_default("room", "string", "", "\"corridor\"", "The corridor room of the world."),
+                    Field::with_default("margin_m", "number", "m", "0.5", "Distance kept from the walls and the ends."),
+                    Field::with_default("speed_mps", "number", "m/s", "1.0", "Cruise speed."),
+                ],
+                "Straight paths along a corridor room, both directions, uniformly spaced (thesis 4.6.3).",
+            ),
+            Variant::fields(
+                "SocialForce",
+                &[
+                    Field::required("count", "integer", "", "Number of paths (1 to 100000)."),
+                    Field::with_default("room", "string", "", "\"corridor\"", "The corridor room of the world."),
+                    Field::with_default("seed_offset", "integer", "", "0", "Offset from the experiment seed."),
+                ],
+                "Social-force pedestrians walking the corridor in both directions (thesis 4.4).",
+            ),
+            Variant::fields(
+                "Recorded",
+                &[Field::required("train", "integer", "", "Paths to place for; the others are the validation set.")],
+                "The recorded paths of an `Ewap` world, split into training and validation (thesis 4.4.2: 288 and 72).",
+            ),
+        ]),
+    };
 }
 
 impl PlacementParams {

@@ -2,6 +2,7 @@
 
 use crate::error::InputError;
 use crate::schema::{AccessSpec, Experiment, MAX_FLEET, backoff_ms, check_file_name, non_negative, positive};
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the tracking study.
@@ -33,6 +34,50 @@ fn default_fleet_spacing_m() -> f64 {
     0.8
 }
 
+/// The tracking study's sections of the experiment reference.
+pub const REFERENCE: &[Section] =
+    &[TrackingParams::REFERENCE, PolicySpec::REFERENCE, PolicyTrigger::REFERENCE, VariantSpec::REFERENCE];
+
+impl TrackingParams {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.tracking",
+        about: "UWB tracking (thesis ch. 6): encoders fused with triggered ranging rounds, policies compared. \
+                `Tracking(...)`, needs `radio`.",
+        shape: Shape::Fields(&[
+            Field::required("lambda_m", "number", "m", "Radius of the scored guarantee Pr[||e_xy|| < lambda]."),
+            Field::required("psi", "number", "", "Its required probability, in (0, 1)."),
+            Field::required(
+                "policies",
+                "[study.tracking.policy, ...]",
+                "",
+                "The trigger policies compared, each on the same odometry noise (at least one).",
+            ),
+            Field::with_default(
+                "variants",
+                "[study.tracking.variant, ...]",
+                "",
+                "[]",
+                "Variations of the setup, each run with every policy (none: one variant, `base`).",
+            ),
+            Field::with_default(
+                "calibration_runs",
+                "integer",
+                "",
+                "10",
+                "Runs (the first ones) whose pseudo-frequencies set a `Matched` policy's rate.",
+            ),
+            Field::with_default(
+                "fleet_spacing_m",
+                "number",
+                "m",
+                "0.8",
+                "Grid spacing of the fleets made by `fleet_size`.",
+            ),
+        ]),
+    };
+}
+
 /// A named trigger policy.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -41,6 +86,18 @@ pub struct PolicySpec {
     pub name: String,
     /// The trigger.
     pub trigger: PolicyTrigger,
+}
+
+impl PolicySpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.tracking.policy",
+        about: "A named trigger policy: an entry of the tracking study's `policies: [...]`.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs (letters, digits, `_`, `-`; unique)."),
+            Field::required("trigger", "study.tracking.trigger", "", "When the robots ask for a ranging round."),
+        ]),
+    };
 }
 
 /// A policy's trigger.
@@ -76,6 +133,48 @@ pub enum PolicyTrigger {
 }
 
 impl PolicyTrigger {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.tracking.trigger",
+        about: "When a robot asks for a ranging round: `trigger:` of a policy.",
+        shape: Shape::Variants(&[
+            Variant::fields(
+                "Periodic",
+                &[Field::required("f_hz", "number", "Hz", "Rate (> 0, at most 1 kHz).")],
+                "At a fixed rate.",
+            ),
+            Variant::fields(
+                "Guarantee",
+                &[
+                    Field::required("lambda_m", "number", "m", "Radius of the guarantee (> 0)."),
+                    Field::required("psi", "number", "", "Required probability, in (0, 1)."),
+                ],
+                "The thesis's adaptive trigger (6.13): when Pr[||e_xy|| < lambda] would fall below psi at the next step.",
+            ),
+            Variant::fields(
+                "Eigen",
+                &[
+                    Field::required("lambda_m", "number", "m", "Bound on the semi-axis (> 0)."),
+                    Field::required("psi", "number", "", "Probability held by the ellipse, in (0, 1)."),
+                ],
+                "Thesis ref. [49]: when the psi ellipse's major semi-axis would exceed lambda at the next step.",
+            ),
+            Variant::fields(
+                "Matched",
+                &[
+                    Field::required(
+                        "policy",
+                        "string",
+                        "",
+                        "The adaptive (Guarantee or Eigen) policy it is matched to.",
+                    ),
+                    Field::required("statistic", "Min | Mean | Max", "", "Which statistic of its pseudo-frequencies."),
+                ],
+                "Periodic at a statistic of another policy's pseudo-frequencies over the calibration runs (Fig. 6.8).",
+            ),
+        ]),
+    };
+
     /// The robots' trigger of a policy with its own parameters; `None` for `Matched`, whose
     /// rate comes from another policy's runs.
     pub fn fixed(&self) -> Option<locus_robots::TriggerSpec> {
@@ -127,6 +226,48 @@ pub struct VariantSpec {
     /// Retry backoff base after an empty round, ms (see `radio.retry_backoff_ms`).
     #[serde(default)]
     pub retry_backoff_ms: Option<f64>,
+}
+
+impl VariantSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.tracking.variant",
+        about: "A variation of the setup, an entry of `variants: [...]`; an absent field keeps the experiment's value.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs (letters, digits, `_`, `-`; unique)."),
+            Field::optional(
+                "k_sqrt_m",
+                "number",
+                "m^(1/2)",
+                "the robots'",
+                "Both wheels' encoder noise `k` (unicycles).",
+            ),
+            Field::optional(
+                "range_variance_m2",
+                "number",
+                "m^2",
+                "the radio's",
+                "Range variance `nu`, of the radio and of the filter.",
+            ),
+            Field::optional("speed_mps", "number", "m/s", "the drives'", "The drives' (peak) speed."),
+            Field::optional(
+                "fleet_size",
+                "integer",
+                "",
+                "the robots",
+                "Replace the robots by this many copies of the first one, on a grid around its start.",
+            ),
+            Field::optional("access", "radio.access", "", "the radio's", "Channel access."),
+            Field::optional("twr", "SsTwr | DsTwr", "", "the radio's", "Ranging scheme."),
+            Field::optional(
+                "retry_backoff_ms",
+                "number",
+                "ms",
+                "the radio's",
+                "Retry backoff base after an empty round (see `radio.retry_backoff_ms`).",
+            ),
+        ]),
+    };
 }
 
 impl TrackingParams {
