@@ -12,6 +12,7 @@ pub mod data;
 pub mod error;
 pub mod output;
 pub mod plot;
+pub mod reference;
 pub mod ronpath;
 pub mod schema;
 pub mod setup;
