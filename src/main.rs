@@ -1,6 +1,6 @@
-//! `locus`: run, check, list and merge experiments. The CLI only parses arguments, calls into
-//! `locus-experiments` and maps errors to exit codes (0 ok, 2 bad input, 1 failure while
-//! running).
+//! `locus`: run, check, list and merge experiments, and print the experiment file reference.
+//! The CLI only parses arguments, calls into `locus-experiments` and maps errors to exit codes
+//! (0 ok, 2 bad input, 1 failure while running).
 
 #[cfg(feature = "rerun")]
 mod rerun_sink;
@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
 use locus_experiments::batch::{self, BatchOptions, Shard};
 use locus_experiments::schema::{LoadedExperiment, Overrides};
 use locus_experiments::setup::Prepared;
-use locus_experiments::{Error, InputError, shipped};
+use locus_experiments::{Error, InputError, reference, shipped};
 use std::io::IsTerminal as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -44,6 +44,14 @@ enum Command {
     },
     /// List the shipped experiments.
     List,
+    /// Print the experiment file reference: every field with its type, unit, default and meaning.
+    Schema {
+        /// A section (`robot`, `study.tracking`) or a prefix of sections (`study`); all when absent.
+        section: Option<String>,
+        /// Print markdown instead (all of it is the text of docs/experiments.md).
+        #[arg(long)]
+        markdown: bool,
+    },
     /// Merge the outputs of `run --shard I/N` into the unsharded result.
     Merge {
         /// Shard output directories.
@@ -152,6 +160,16 @@ fn dispatch(cli: Cli) -> anyhow::Result<()> {
                     Err(e) => println!("{shown:<width$} (invalid: {e})"),
                 }
             }
+            Ok(())
+        }
+        Command::Schema { section, markdown } => {
+            let sections = reference::select(section.as_deref()).map_err(Error::from)?;
+            let out = match (markdown, section) {
+                (true, None) => reference::markdown_document(),
+                (true, Some(_)) => reference::markdown(&sections),
+                (false, _) => reference::text(&sections),
+            };
+            print!("{out}");
             Ok(())
         }
         Command::Merge { dirs, out } => {

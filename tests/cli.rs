@@ -1,7 +1,7 @@
 //! End-to-end tests of the `locus` binary: bad input is rejected with exit code 2 and a located
 //! message, outputs are deterministic across threads and shards, traces and TUM files have
 //! the documented shape, every shipped experiment runs, the quickstart meets its consistency
-//! goal, and a killed run leaves no partial file.
+//! goal, a killed run leaves no partial file, and `locus schema` prints the reference.
 //!
 //! Fixtures live in `tests/data/`; every command writes into a fresh temporary directory.
 
@@ -594,7 +594,7 @@ fn trace_has_the_sample_at_the_end_of_the_run() {
 }
 
 // ---------------------------------------------------------------------------------------
-// 4. list, check, shipped names.
+// 4. list, check, schema, shipped names.
 // ---------------------------------------------------------------------------------------
 
 /// Every `experiments/*.ron` file name, sorted.
@@ -676,6 +676,54 @@ fn shipped_name_runs_from_another_directory() {
     let sm = summary(&tmp.path().join("out").join("quickstart"));
     assert_eq!(sm["experiment"], "quickstart");
     assert_eq!(sm["quick"], true);
+}
+
+#[test]
+fn schema_prints_every_section_and_its_markdown_is_docs_experiments_md() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    // From an unrelated directory: the reference is compiled in.
+    let out = exec_ok(tmp.path(), &["schema"]);
+    let stdout = text(&out.stdout);
+    for s in locus_experiments::reference::sections() {
+        assert!(stdout.lines().any(|l| l.starts_with(&format!("{}: ", s.name))), "no section {}:\n{stdout}", s.name);
+    }
+    let tick = stdout.lines().find(|l| l.trim_start().starts_with("physics_tick_s ")).expect("a row per field");
+    assert_eq!(tick.split_whitespace().take(4).collect::<Vec<_>>(), ["physics_tick_s", "number", "s", "0.01"]);
+    // The command docs/experiments.md names as a way to regenerate it.
+    let markdown = exec_ok(tmp.path(), &["schema", "--markdown"]);
+    let committed = std::fs::read_to_string(root().join("docs/experiments.md")).expect("docs/experiments.md");
+    assert!(text(&markdown.stdout) == committed, "`locus schema --markdown` differs from docs/experiments.md");
+}
+
+#[test]
+fn schema_of_a_section_prints_it_and_the_sections_below_it() {
+    let out = exec_ok(root(), &["schema", "study.tracking"]);
+    let stdout = text(&out.stdout);
+    let headers: Vec<&str> = stdout
+        .lines()
+        .filter(|l| !l.starts_with(' ') && !l.is_empty())
+        .map(|l| l.split(':').next().unwrap_or(l))
+        .collect();
+    assert_eq!(
+        headers,
+        ["study.tracking", "study.tracking.policy", "study.tracking.trigger", "study.tracking.variant"]
+    );
+    let runs = stdout.lines().find(|l| l.trim_start().starts_with("calibration_runs ")).expect("its fields");
+    assert_eq!(runs.split_whitespace().take(4).collect::<Vec<_>>(), ["calibration_runs", "integer", "-", "10"]);
+    // A whole part of a name is a prefix too: `study` is every study.
+    let all = text(&exec_ok(root(), &["schema", "study"]).stdout);
+    assert!(all.contains("\nstudy.consistency: ") && all.contains("\nstudy.placement.paths: "), "{all}");
+}
+
+#[test]
+fn schema_of_an_unknown_section_is_rejected_with_the_valid_ones() {
+    let out = exec(root(), &["schema", "studies"]);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(out.stdout.is_empty(), "nothing on stdout: {}", text(&out.stdout));
+    for want in ["unknown section `studies`", "experiment", "study.tracking", "sensor.aruco"] {
+        assert!(stderr.contains(want), "no {want:?} in {stderr}");
+    }
 }
 
 // ---------------------------------------------------------------------------------------
