@@ -117,7 +117,7 @@ impl Experiment {
 /// Where the world comes from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum WorldSource {
-    /// A built-in world by name (`uwb_arena`, `corridor`, `floor`, `rfid_corridor`).
+    /// A built-in world by name (`uwb_arena`, `uwb_hall`, `corridor`, `floor`, `rfid_corridor`).
     Builtin(String),
     /// A RON map file, relative to the experiment file.
     File(String),
@@ -142,7 +142,7 @@ impl WorldSource {
             Variant::value(
                 "Ewap",
                 "string",
-                "An EWAP dataset directory (`obsmat.txt`, `map.xml`), relative or `$LOCUS_DATA/...`; for `Replay` drives.",
+                "An EWAP dataset directory (`obsmat.txt`, `map.xml`), relative to the experiment file or `$LOCUS_DATA/...`; for `Replay`.",
             ),
         ]),
     };
@@ -393,7 +393,7 @@ impl RadioSpec {
                 "number",
                 "dB",
                 "no capture",
-                "A frame survives an overlap this much stronger than it (absent: any audible overlap destroys it).",
+                "Signal-to-interference ratio above which a frame survives an overlap (absent: any overlap destroys it).",
             ),
             Field::with_default(
                 "path_loss_exponent",
@@ -402,7 +402,7 @@ impl RadioSpec {
                 "2.0",
                 "Path-loss exponent of the capture comparison (2: free space).",
             ),
-            Field::with_default("errors", "radio.errors", "", "()", "Range errors (noise nu, clock offsets, NLOS)."),
+            Field::with_default("errors", "radio.errors", "", "()", "Range errors (noise `nu`, clock offsets, NLOS)."),
             Field::with_default("energy", "radio.energy", "", "()", "Tag energy model."),
             Field::optional(
                 "retry_backoff_ms",
@@ -504,7 +504,7 @@ impl AccessSpec {
                     Field::required("slot_us", "number", "us", "Slot length (at least one exchange)."),
                     Field::optional("slots", "integer", "", "one per robot", "Slots per superframe."),
                 ],
-                "Time slots, each tag in its own.",
+                "Time slots in a repeating superframe.",
             ),
         ]),
     };
