@@ -136,7 +136,7 @@ impl WorldSource {
             Variant::value(
                 "Builtin",
                 "string",
-                "A built-in world by name: uwb_arena, uwb_hall, corridor, floor, rfid_corridor (worlds/maps/).",
+                "A built-in world by name: uwb_arena, uwb_hall, corridor, floor, rfid_corridor, walker_lab (worlds/maps/).",
             ),
             Variant::value("File", "string", "A RON map file, relative to the experiment file."),
             Variant::value(

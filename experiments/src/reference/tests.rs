@@ -5,9 +5,11 @@
 
 use super::*;
 use crate::schema::ron_options;
+use crate::studies::authority::{AuthorityParams, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
 use crate::studies::placement::PathSet;
 use crate::studies::tracking::{PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 use crate::studies::{consistency::ConsistencyParams, placement::PlacementParams};
+use locus_robots::authority::{Approach, Guard, PathFollower, Policy, UserModel};
 use locus_sensors::{DataRate, Prf, TwrScheme};
 use locus_worlds::Pose;
 use serde::Serialize;
@@ -21,7 +23,7 @@ fn traced() -> Registry {
     // One pass over `Experiment` reaches every type but explores only the first variant of a
     // nested enum; tracing each enum on its own explores all of them. A new enum anywhere in
     // the schema makes `registry()` fail naming it: add it here.
-    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 13] = [
+    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 17] = [
         |t| t.trace_simple_type::<Experiment>().map(drop),
         |t| t.trace_simple_type::<WorldSource>().map(drop),
         |t| t.trace_simple_type::<Body>().map(drop),
@@ -35,6 +37,10 @@ fn traced() -> Registry {
         |t| t.trace_simple_type::<PolicyTrigger>().map(drop),
         |t| t.trace_simple_type::<Statistic>().map(drop),
         |t| t.trace_simple_type::<PathSet>().map(drop),
+        |t| t.trace_simple_type::<LandmarkSpec>().map(drop),
+        |t| t.trace_simple_type::<Approach>().map(drop),
+        |t| t.trace_simple_type::<Policy>().map(drop),
+        |t| t.trace_simple_type::<UserModel>().map(drop),
     ];
     for trace in traces {
         trace(&mut tracer).expect("serde traces the schema");
@@ -229,6 +235,16 @@ fn parser(section: &str) -> Option<Parser> {
         "study.tracking.variant" => parse::<VariantSpec>,
         "study.placement" => parse::<PlacementParams>,
         "study.placement.paths" => parse::<PathSet>,
+        "study.authority" => parse::<AuthorityParams>,
+        "study.authority.path" => parse::<PathSpec>,
+        "study.authority.landmarks" => parse::<LandmarkSpec>,
+        "study.authority.follower" => parse::<PathFollower>,
+        "study.authority.approach" => parse::<Approach>,
+        "study.authority.guard" => parse::<Guard>,
+        "study.authority.policy" => parse::<PolicyEntry>,
+        "study.authority.policy.kind" => parse::<Policy>,
+        "study.authority.user" => parse::<UserEntry>,
+        "study.authority.user.model" => parse::<UserModel>,
         "sensor.aruco" => parse::<ArucoCamera>,
         "sensor.rgbd" => parse::<RgbdCamera>,
         "sensor.sda" => parse::<Sda>,
@@ -374,7 +390,9 @@ fn documented_defaults_are_what_omitting_a_field_gives() {
 #[test]
 fn units_agree_with_the_unit_suffix_of_each_name() {
     // Longest suffixes first, so `_mps2` is not read as `_s`... or `_m2ps2` as `_s2`.
-    const SUFFIXES: [(&str, &str); 19] = [
+    const SUFFIXES: [(&str, &str); 21] = [
+        ("_per_m", "1/m"),
+        ("_per_s", "1/s"),
         ("_rad2ps2", "rad^2/s^2"),
         ("_m2ps2", "m^2/s^2"),
         ("_sqrt_m", "m^(1/2)"),

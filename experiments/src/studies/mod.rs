@@ -66,13 +66,23 @@ impl StudySpec {
                 "UWB tracking with triggered ranging rounds (thesis ch. 6).",
             ),
             Variant::section("Placement", "study.placement", "Landmark placement for a FriWalk (thesis ch. 4)."),
+            Variant::section(
+                "Authority",
+                "study.authority",
+                "Authority sharing between a walker and its user (thesis ch. 5).",
+            ),
         ]),
     };
 
     /// The studies' sections of the experiment reference: [`StudySpec::REFERENCE`], then each
     /// study's own, from its folder (one entry per study, like the arms of the matches here).
     pub fn reference() -> Vec<Section> {
-        let studies = [consistency::params::REFERENCE, tracking::params::REFERENCE, placement::params::REFERENCE];
+        let studies = [
+            consistency::params::REFERENCE,
+            tracking::params::REFERENCE,
+            placement::params::REFERENCE,
+            authority::params::REFERENCE,
+        ];
         std::iter::once(Self::REFERENCE).chain(studies.into_iter().flatten().copied()).collect()
     }
 

@@ -211,6 +211,7 @@ impl Approach {
 
 /// The path-following law (5.5) and its analysis.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PathFollower {
     /// `kappa_x > 0` of the Frenet point's speed.
     pub kappa_x: f64,

@@ -4,6 +4,7 @@ use crate::error::InputError;
 use crate::schema::{Experiment, InitialSigma, check_file_name, non_negative, positive};
 use locus_robots::authority::{Approach, FrenetPath, Guard, PathFollower, Policy, User, UserModel};
 use locus_robots::kinematics::Body;
+use locus_sensors::reference::{Field, Payload, Section, Shape, Variant};
 use locus_worlds::Pose;
 use serde::{Deserialize, Serialize};
 
@@ -207,3 +208,215 @@ impl AuthorityParams {
         Ok(())
     }
 }
+
+/// The authority study's sections of the experiment reference. The follower, guard, policy
+/// and user types live in `locus-robots`; their sections are here, with the study that
+/// writes them.
+pub const REFERENCE: &[Section] = &[
+    AuthorityParams::REFERENCE,
+    PathSpec::REFERENCE,
+    LandmarkSpec::REFERENCE,
+    FOLLOWER,
+    APPROACH,
+    GUARD,
+    PolicyEntry::REFERENCE,
+    POLICY,
+    UserEntry::REFERENCE,
+    USER_MODEL,
+];
+
+impl AuthorityParams {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.authority",
+        about: "Authority sharing (thesis ch. 5): a FriWalk steers its user along a path only while its control \
+                action is reliable. `Authority(...)`; the study brings its own walker (`robots: []`).",
+        shape: Shape::Fields(&[
+            Field::required("path", "study.authority.path", "", "The desired path; the walker starts at its start."),
+            Field::required("landmarks", "study.authority.landmarks", "", "The deployed ArUco landmarks."),
+            Field::required("body", "body", "", "The walker: a `FriWalk(...)` (its E and encoder period t_s)."),
+            Field::with_default("camera", "sensor.aruco", "", "()", "The landmark camera (SDA, mount, misses, N)."),
+            Field::with_default(
+                "initial_sigma",
+                "robot.initial_sigma",
+                "",
+                "(x_m: 0.01, y_m: 0.01, theta_rad: 0.01)",
+                "1-sigma error of the initial estimate, drawn per run.",
+            ),
+            Field::with_default(
+                "follower",
+                "study.authority.follower",
+                "",
+                "(kappa_x: 1.0, kappa: 0.5, approach: Tanh(max_rad: 0.7853981633974483, gain_per_m: 1.0))",
+                "The path-following law (5.5).",
+            ),
+            Field::required("guard", "study.authority.guard", "", "The hysteresis (5.14); reported for every policy."),
+            Field::required(
+                "policies",
+                "[study.authority.policy, ...]",
+                "",
+                "The policies compared on the same noise (at least one).",
+            ),
+            Field::required("users", "[study.authority.user, ...]", "", "The users compared (at least one)."),
+            Field::with_default(
+                "reading_periods_s",
+                "[number, ...]",
+                "s",
+                "[0.0]",
+                "Camera reading periods Delta t compared (0: every encoder sample; at most 3600).",
+            ),
+            Field::with_default("speed_mps", "number", "m/s", "0.5", "The users' pushing speed (> 0)."),
+            Field::with_default("omega_max_radps", "number", "rad/s", "1.0", "Largest |omega| of the actuators."),
+            Field::with_default(
+                "goal_radius_m",
+                "number",
+                "m",
+                "0.5",
+                "Half-width of the goal gate at the finish line (the normal to the path at its end).",
+            ),
+            Field::with_default("control_rate_hz", "number", "Hz", "20.0", "Controller rate (at most 1 kHz)."),
+        ]),
+    };
+}
+
+impl PathSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.authority.path",
+        about: "The desired path: a polyline from `start` smoothed with circular corners.",
+        shape: Shape::Fields(&[
+            Field::required("start", "pose", "", "Start pose (the walker starts here, at this heading)."),
+            Field::required("points", "[[x, y], ...]", "m", "The points after the start (at least one)."),
+            Field::with_default("corner_radius_m", "number", "m", "1.0", "Radius of the corner arcs (> 0)."),
+        ]),
+    };
+}
+
+impl LandmarkSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.authority.landmarks",
+        about: "Where the landmarks are: `landmarks:` of the authority study.",
+        shape: Shape::Variants(&[
+            Variant { name: "Points", payload: Payload::Value("[[x, y], ...]"), about: "Listed positions, m." },
+            Variant::fields(
+                "AlongPath",
+                &[Field::required("spacing_m", "number", "m", "Spacing along the path (> 0).")],
+                "On the path every spacing_m (thesis 5.3: one always in view of a walker on the path).",
+            ),
+        ]),
+    };
+}
+
+const FOLLOWER: Section = Section {
+    name: "study.authority.follower",
+    about: "The path-following law (5.5): `omega = v (gamma(chi) - kappa (theta~ - delta(l_y)))`.",
+    shape: Shape::Fields(&[
+        Field::required(
+            "kappa_x",
+            "number",
+            "",
+            "Gain of the Frenet point's speed s_dot = v (cos theta~ + kappa_x l_x) (> 0).",
+        ),
+        Field::required("kappa", "number", "", "Attitude gain (> 0)."),
+        Field::required("approach", "study.authority.approach", "", "The approach angle delta(l_y)."),
+    ]),
+};
+
+const APPROACH: Section = Section {
+    name: "study.authority.approach",
+    about: "The approach angle delta(l_y): continuous, strictly monotonic, odd, l_y delta <= 0, |delta| < pi/2.",
+    shape: Shape::Variants(&[
+        Variant::fields(
+            "Tanh",
+            &[
+                Field::required("max_rad", "number", "rad", "Largest approach angle, in (0, pi/2)."),
+                Field::required("gain_per_m", "number", "1/m", "Slope scale (> 0)."),
+            ],
+            "delta = -max_rad tanh(gain_per_m l_y): bounded however far the path is.",
+        ),
+        Variant::fields(
+            "Atan",
+            &[Field::required("gain_per_m", "number", "1/m", "Slope scale (> 0).")],
+            "delta = -atan(gain_per_m l_y): right angles from far away.",
+        ),
+    ]),
+};
+
+const GUARD: Section = Section {
+    name: "study.authority.guard",
+    about: "The hysteresis (5.14): the robot engages when p_Gamma2 >= p2 and releases when p_Gamma1 <= p1.",
+    shape: Shape::Fields(&[
+        Field::required("p1", "number", "", "p1*: reliability below which the robot releases, in (0, 1)."),
+        Field::required("p2", "number", "", "p2*: reliability above which it engages, in [p1, 1)."),
+        Field::required("gamma1", "number", "", "Gamma_1 <= 0: convergence it must keep while in control."),
+        Field::required("gamma2", "number", "", "Gamma_2 <= Gamma_1: the faster convergence it needs to engage."),
+    ]),
+};
+
+impl PolicyEntry {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.authority.policy",
+        about: "A named policy: an entry of the authority study's `policies: [...]`.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs (letters, digits, `_`, `-`; unique)."),
+            Field::required("policy", "study.authority.policy.kind", "", "Who steers, and when."),
+        ]),
+    };
+}
+
+const POLICY: Section = Section {
+    name: "study.authority.policy.kind",
+    about: "Who steers: the reliability guard or a baseline.",
+    shape: Shape::Variants(&[
+        Variant::unit("Reliability", "The hybrid controller (5.13)-(5.14) on the study's guard."),
+        Variant::unit("AlwaysRobot", "The classic controller that trusts the estimate (q = 1)."),
+        Variant::unit("AlwaysUser", "No assistance (q = 0)."),
+        Variant::fields(
+            "CovarianceThreshold",
+            &[Field::required("radius_m", "number", "m", "Largest 95 % ellipse semi-major axis (> 0).")],
+            "The robot steers while the 95 % position ellipse is smaller than radius_m.",
+        ),
+    ]),
+};
+
+impl UserEntry {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.authority.user",
+        about: "A named user: an entry of the authority study's `users: [...]`.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs (letters, digits, `_`, `-`; unique)."),
+            Field::required("model", "study.authority.user.model", "", "How the user steers."),
+        ]),
+    };
+}
+
+const USER_MODEL: Section = Section {
+    name: "study.authority.user.model",
+    about: "How a user steers while holding the authority (the forward speed is always theirs).",
+    shape: Shape::Variants(&[
+        Variant::unit("Neutral", "Pushes straight on, omega_user = 0 (thesis 5.3)."),
+        Variant::fields(
+            "Cooperative",
+            &[
+                Field::required("reaction_s", "number", "s", "Time between decisions (> 0)."),
+                Field::required("gain_per_s", "number", "1/s", "Heading-error gain towards the path (> 0)."),
+                Field::required("noise_radps", "number", "rad/s", "Standard deviation of each decision (>= 0)."),
+            ],
+            "Steers towards the closest path point with a reaction delay and noise.",
+        ),
+        Variant::fields(
+            "Wandering",
+            &[
+                Field::required("reaction_s", "number", "s", "Time between decisions (> 0)."),
+                Field::required("drift_radps", "number", "rad/s", "Turn rate of the drift away (>= 0)."),
+                Field::required("noise_radps", "number", "rad/s", "Standard deviation of each decision (>= 0)."),
+                Field::required("u_turn_after_s", "number", "s", "When the U-turn attempt starts."),
+                Field::required("u_turn_radps", "number", "rad/s", "Its turn rate (> 0)."),
+            ],
+            "Drifts away to one side and tries a U-turn after a while (thesis 5.4, sub-path E).",
+        ),
+    ]),
+};
