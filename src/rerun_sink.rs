@@ -990,11 +990,51 @@ fn log_sample(rec: &RecordingStream, state: &mut RunState, t: SimTime, s: &Robot
     if s.command_omega_radps.is_finite() {
         rec.log(track.command_omega.clone(), &Scalars::single(s.command_omega_radps)).map_err(err)?;
     }
+    if let Some(c) = &s.control {
+        log_authority(rec, track, truth, c)?;
+    }
     if track.trail.due(t) {
         log_trail(rec, track, t)?;
     }
     Ok(())
 }
+
+/// Who steers and why (an authority drive, thesis ch. 5): a ring on the walker coloured by
+/// `q` (green: the robot steers, grey: the user), the Frenet point the controller tracks, and
+/// both reliabilities and `q` over time.
+fn log_authority(
+    rec: &RecordingStream,
+    track: &RobotTrack,
+    truth: locus_robots::Pose,
+    c: &locus_engine::telemetry::ControlSample,
+) -> Result<(), String> {
+    let err = |e: rerun::RecordingStreamError| e.to_string();
+    let color = if c.robot_in_control { ROBOT_STEERS_COLOR } else { USER_STEERS_COLOR };
+    if truth.is_finite() {
+        let ring = Points2D::new([to_f32(truth.position())])
+            .with_radii([1.3 * track.body_radius_m])
+            .with_colors([color])
+            .with_labels([if c.robot_in_control { "robot steers" } else { "user steers" }]);
+        rec.log(track.entity(&["authority", "steering"]), &ring).map_err(err)?;
+    }
+    if c.frenet_point.iter().all(|v| v.is_finite()) {
+        let dot = Points2D::new([to_f32(c.frenet_point)]).with_radii([MARKER_RADIUS_M]).with_colors([color]);
+        rec.log(track.entity(&["authority", "frenet_point"]), &dot).map_err(err)?;
+    }
+    let plot = |what: &str| path_of(&["plots", &track.name, "authority", what]);
+    rec.log(plot("q"), &Scalars::single(if c.robot_in_control { 1.0 } else { 0.0 })).map_err(err)?;
+    for (what, p) in [("p_gamma1", c.p_gamma1), ("p_gamma2", c.p_gamma2)] {
+        if p.is_finite() {
+            rec.log(plot(what), &Scalars::single(p)).map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// Ring colour while the robot steers (authority drives).
+const ROBOT_STEERS_COLOR: [u8; 4] = [40, 170, 60, 200];
+/// Ring colour while the user steers.
+const USER_STEERS_COLOR: [u8; 4] = [140, 140, 140, 160];
 
 /// A pose as a dot and a heading arrow on one entity.
 #[allow(clippy::too_many_arguments)] // One call site per pose kind; a struct would only rename them.

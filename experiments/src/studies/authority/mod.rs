@@ -486,7 +486,7 @@ impl AuthorityStudy {
                 let g = &self.params.guard;
                 let lp = plot::LinePlot {
                     title: format!(
-                        "{name}: authority and reliabilities, run 0, dt = {} s, user {}, policy {}",
+                        "q and reliabilities, run 0, dt = {} s, {} user, {}",
                         fmt_f64(*dt),
                         self.params.users[0].name,
                         self.params.policies[0].name
