@@ -16,6 +16,7 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("placement_ewap_r8.ron", include_str!("../placement_ewap_r8.ron")),
     ("authority_reading.ron", include_str!("../authority_reading.ron")),
     ("authority_floor.ron", include_str!("../authority_floor.ron")),
+    ("authority_landmarks.ron", include_str!("../authority_landmarks.ron")),
 ];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).

@@ -5,7 +5,7 @@
 
 use super::*;
 use crate::schema::ron_options;
-use crate::studies::authority::{AuthorityParams, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
+use crate::studies::authority::{AuthorityParams, LandmarkSet, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
 use crate::studies::placement::PathSet;
 use crate::studies::tracking::{PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 use crate::studies::{consistency::ConsistencyParams, placement::PlacementParams};
@@ -237,7 +237,8 @@ fn parser(section: &str) -> Option<Parser> {
         "study.placement.paths" => parse::<PathSet>,
         "study.authority" => parse::<AuthorityParams>,
         "study.authority.path" => parse::<PathSpec>,
-        "study.authority.landmarks" => parse::<LandmarkSpec>,
+        "study.authority.landmarks" => parse::<LandmarkSet>,
+        "study.authority.landmarks.at" => parse::<LandmarkSpec>,
         "study.authority.follower" => parse::<PathFollower>,
         "study.authority.approach" => parse::<Approach>,
         "study.authority.guard" => parse::<Guard>,

@@ -15,7 +15,7 @@
 
 pub mod params;
 
-pub use params::{AuthorityParams, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
+pub use params::{AuthorityParams, LandmarkSet, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
 
 use super::{Report, Study};
 use crate::error::{Error, InputError, Result};
@@ -37,18 +37,20 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::sync::Arc;
 
-/// One (reading period, user, policy) triple.
+/// One (landmark set, reading period, user, policy) combination.
 struct Cell {
+    set: usize,
     period: usize,
     user: usize,
     policy: usize,
 }
 
-/// The study with its path, landmarks and cells.
+/// The study with its path, landmark deployments and cells.
 pub struct AuthorityStudy {
     params: AuthorityParams,
     path: FrenetPath,
-    landmarks: Arc<LandmarkIndex>,
+    /// Per landmark set.
+    landmarks: Vec<Arc<LandmarkIndex>>,
     cells: Vec<Cell>,
 }
 
@@ -139,8 +141,13 @@ impl Sink for Collector<'_> {
 
 impl AuthorityStudy {
     fn cell_name(&self, c: &Cell) -> String {
+        let set = if self.params.landmarks.len() > 1 {
+            format!("{}_", self.params.landmarks[c.set].name)
+        } else {
+            String::new()
+        };
         format!(
-            "dt{}_{}_{}",
+            "{set}dt{}_{}_{}",
             fmt_f64(self.params.reading_periods_s[c.period]),
             self.params.users[c.user].name,
             self.params.policies[c.policy].name
@@ -186,7 +193,7 @@ impl AuthorityStudy {
             sensors: Sensors {
                 camera: Some(CameraConfig {
                     aruco: self.params.camera.clone(),
-                    landmarks: self.landmarks.clone(),
+                    landmarks: self.landmarks[c.set].clone(),
                     rgbd: None,
                     reading_period_ns: secs("study.reading_periods_s", self.params.reading_periods_s[c.period])?,
                 }),
@@ -215,10 +222,17 @@ impl AuthorityStudy {
             study.simulation(prepared, c, 0)?;
         }
         Ok(vec![format!(
-            "  path {:.1} m, {} landmarks, {} cells ({} reading periods x {} users x {} policies)",
+            "  path {:.1} m, landmarks {}, {} cells ({} deployments x {} reading periods x {} users x {} policies)",
             study.path.length_m(),
-            study.landmarks.points().len(),
+            params
+                .landmarks
+                .iter()
+                .zip(&study.landmarks)
+                .map(|(s, l)| format!("{} {}", s.name, l.points().len()))
+                .collect::<Vec<_>>()
+                .join(", "),
             study.cells.len(),
+            params.landmarks.len(),
             params.reading_periods_s.len(),
             params.users.len(),
             params.policies.len()
@@ -253,31 +267,41 @@ impl Study for AuthorityStudy {
     fn build(prepared: &Prepared, params: &AuthorityParams, _plan: Option<()>) -> Result<Self> {
         let located = |e: InputError| -> Error { prepared.loaded.locate(e).into() };
         let path = params.path.build().map_err(located)?;
-        let points = match &params.landmarks {
-            LandmarkSpec::Points(p) => p.clone(),
-            LandmarkSpec::AlongPath { spacing_m } => path.every(*spacing_m),
-        };
         let world: &World = &prepared.world;
-        let b = world.bounds();
-        if let Some(i) =
-            points.iter().position(|p| !(b.min[0] <= p[0] && p[0] <= b.max[0] && b.min[1] <= p[1] && p[1] <= b.max[1]))
-        {
-            return Err(located(InputError::field(
-                "study.landmarks",
-                format!(
-                    "landmark {i} at ({}, {}) m lies outside the world '{}'",
-                    points[i][0],
-                    points[i][1],
-                    world.name()
-                ),
-            )));
+        let mut landmarks = Vec::with_capacity(params.landmarks.len());
+        for (k, set) in params.landmarks.iter().enumerate() {
+            let points = match &set.at {
+                LandmarkSpec::Points(p) => p.clone(),
+                LandmarkSpec::AlongPath { spacing_m } => path.every(*spacing_m),
+                LandmarkSpec::Placed { xi_m, candidate_spacing_m } => {
+                    placed(world, params, &path, *xi_m, *candidate_spacing_m)
+                        .map_err(|m| located(InputError::field(format!("study.landmarks[{k}].at"), m)))?
+                }
+            };
+            let b = world.bounds();
+            if let Some(i) = points
+                .iter()
+                .position(|p| !(b.min[0] <= p[0] && p[0] <= b.max[0] && b.min[1] <= p[1] && p[1] <= b.max[1]))
+            {
+                return Err(located(InputError::field(
+                    format!("study.landmarks[{k}].at"),
+                    format!(
+                        "landmark {i} at ({}, {}) m lies outside the world '{}'",
+                        points[i][0],
+                        points[i][1],
+                        world.name()
+                    ),
+                )));
+            }
+            landmarks.push(Arc::new(LandmarkIndex::new(&points, params.camera.sda.r_max_m.max(0.5))));
         }
-        let landmarks = Arc::new(LandmarkIndex::new(&points, params.camera.sda.r_max_m.max(0.5)));
         let mut cells = Vec::new();
-        for period in 0..params.reading_periods_s.len() {
-            for user in 0..params.users.len() {
-                for policy in 0..params.policies.len() {
-                    cells.push(Cell { period, user, policy });
+        for set in 0..params.landmarks.len() {
+            for period in 0..params.reading_periods_s.len() {
+                for user in 0..params.users.len() {
+                    for policy in 0..params.policies.len() {
+                        cells.push(Cell { set, period, user, policy });
+                    }
                 }
             }
         }
@@ -289,7 +313,7 @@ impl Study for AuthorityStudy {
     }
 
     fn run(&self, prepared: &Prepared, run: usize, _threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
-        extra.overlay(run, "landmarks", self.landmarks.points(), &[]);
+        extra.overlay(run, "landmarks", self.landmarks[0].points(), &[]);
         extra.overlay(run, "desired_path", &[], &[self.path.polyline()]);
         let mut cells = Vec::with_capacity(self.cells.len());
         for c in 0..self.cells.len() {
@@ -340,6 +364,7 @@ impl Study for AuthorityStudy {
                 col(ci, &|r| if r.duration_s > 0.0 { r.switches as f64 / r.duration_s } else { 0.0 });
             cells_json.push(json!({
                 "name": self.cell_name(cell),
+                "landmarks": self.params.landmarks[cell.set].name,
                 "reading_period_s": self.params.reading_periods_s[cell.period],
                 "user": self.params.users[cell.user].name,
                 "policy": self.params.policies[cell.policy].name,
@@ -359,7 +384,7 @@ impl Study for AuthorityStudy {
         }
         let metrics = json!({
             "path_length_m": self.path.length_m(),
-            "landmarks": self.landmarks.points().len(),
+            "landmarks": self.params.landmarks.iter().zip(&self.landmarks).map(|(s, l)| json!({"name": s.name, "count": l.points().len(), "points": l.points()})).collect::<Vec<_>>(),
             "guard": {"p1": self.params.guard.p1, "p2": self.params.guard.p2, "gamma1": self.params.guard.gamma1, "gamma2": self.params.guard.gamma2},
             "kappa_x": self.params.follower.kappa_x,
             "kappa": self.params.follower.kappa,
@@ -407,74 +432,87 @@ impl AuthorityStudy {
         let name = prepared.experiment.name.as_str();
         // Per (user, policy): the paths of the first runs for every reading period (Fig. 5.5)
         // and box plots over the runs against the reading period (Fig. 5.6).
-        for (ui, user) in self.params.users.iter().enumerate() {
-            for (pi, policy) in self.params.policies.iter().enumerate() {
-                let of = |period: usize| {
-                    self.cells.iter().position(|c| c.period == period && c.user == ui && c.policy == pi)
-                };
-                let mut paths = vec![("desired path".to_string(), self.path.polyline())];
-                for (k, dt) in self.params.reading_periods_s.iter().enumerate() {
-                    let Some(ci) = of(k) else { continue };
-                    for r in runs.iter().take(RUNS_DRAWN) {
-                        paths.push((format!("dt = {} s", fmt_f64(*dt)), r.cells[ci].trajectory.clone()));
-                    }
-                }
-                let map = plot::MapPlot {
-                    title: format!(
-                        "{name}: walked paths, user {}, policy {} (thesis Fig. 5.5)",
-                        user.name, policy.name
-                    ),
-                    outlines: outlines.clone(),
-                    paths,
-                    point_sets: vec![(
-                        "landmarks".into(),
-                        self.landmarks.points().to_vec(),
-                        plot::Marker::FilledCircle,
-                    )],
-                    ..Default::default()
-                };
-                let file = format!("paths_{}_{}.svg", user.name, policy.name);
-                plots.push((file.clone(), plot::render_map(&map).map_err(|e| perr(&file, e))?));
-                if self.params.reading_periods_s.len() > 1 {
-                    for (what, label, get) in [
-                        (
-                            "e_theta",
-                            "mean |e_theta| per run [deg]",
-                            (&|r: &CellRun| r.mean_abs_e_theta_rad.to_degrees()) as &dyn Fn(&CellRun) -> f64,
-                        ),
-                        ("max_path_error", "max distance to the path per run [m]", &|r: &CellRun| r.max_path_error_m),
-                    ] {
-                        let groups = self
-                            .params
-                            .reading_periods_s
+        for (si, set) in self.params.landmarks.iter().enumerate() {
+            let set_tag = if self.params.landmarks.len() > 1 { format!("{}_", set.name) } else { String::new() };
+            for (ui, user) in self.params.users.iter().enumerate() {
+                for (pi, policy) in self.params.policies.iter().enumerate() {
+                    let of = |period: usize| {
+                        self.cells
                             .iter()
-                            .enumerate()
-                            .filter_map(|(k, dt)| {
-                                of(k).map(|ci| {
-                                    (format!("{} s", fmt_f64(*dt)), runs.iter().map(|r| get(&r.cells[ci])).collect())
-                                })
-                            })
-                            .collect();
-                        let bp = plot::BoxPlot {
-                            title: format!(
-                                "{name}: {what} against the reading period, user {}, policy {} (thesis Fig. 5.6)",
-                                user.name, policy.name
+                            .position(|c| c.set == si && c.period == period && c.user == ui && c.policy == pi)
+                    };
+                    let mut paths = vec![("desired path".to_string(), self.path.polyline())];
+                    for (k, dt) in self.params.reading_periods_s.iter().enumerate() {
+                        let Some(ci) = of(k) else { continue };
+                        for r in runs.iter().take(RUNS_DRAWN) {
+                            paths.push((format!("dt = {} s", fmt_f64(*dt)), r.cells[ci].trajectory.clone()));
+                        }
+                    }
+                    let map = plot::MapPlot {
+                        title: format!(
+                            "{name}: walked paths, {}{} user, {} (Fig. 5.5)",
+                            set_tag, user.name, policy.name
+                        ),
+                        outlines: outlines.clone(),
+                        paths,
+                        point_sets: vec![(
+                            format!("landmarks ({})", set.name),
+                            self.landmarks[si].points().to_vec(),
+                            plot::Marker::FilledCircle,
+                        )],
+                        ..Default::default()
+                    };
+                    let file = format!("paths_{set_tag}{}_{}.svg", user.name, policy.name);
+                    plots.push((file.clone(), plot::render_map(&map).map_err(|e| perr(&file, e))?));
+                    if self.params.reading_periods_s.len() > 1 {
+                        for (what, label, get) in [
+                            (
+                                "e_theta",
+                                "mean |e_theta| per run [deg]",
+                                (&|r: &CellRun| r.mean_abs_e_theta_rad.to_degrees()) as &dyn Fn(&CellRun) -> f64,
                             ),
-                            x_label: "landmark reading period Delta t".into(),
-                            y_label: label.into(),
-                            groups,
-                            ..Default::default()
-                        };
-                        let file = format!("{what}_{}_{}.svg", user.name, policy.name);
-                        plots.push((file.clone(), plot::render_box(&bp).map_err(|e| perr(&file, e))?));
+                            ("max_path_error", "max distance to the path per run [m]", &|r: &CellRun| {
+                                r.max_path_error_m
+                            }),
+                        ] {
+                            let groups = self
+                                .params
+                                .reading_periods_s
+                                .iter()
+                                .enumerate()
+                                .filter_map(|(k, dt)| {
+                                    of(k).map(|ci| {
+                                        (
+                                            format!("{} s", fmt_f64(*dt)),
+                                            runs.iter().map(|r| get(&r.cells[ci])).collect(),
+                                        )
+                                    })
+                                })
+                                .collect();
+                            let bp = plot::BoxPlot {
+                                title: format!(
+                                    "{what} against Delta t, {}{} user, {} (Fig. 5.6)",
+                                    set_tag, user.name, policy.name
+                                ),
+                                x_label: "landmark reading period Delta t".into(),
+                                y_label: label.into(),
+                                groups,
+                                ..Default::default()
+                            };
+                            let file = format!("{what}_{set_tag}{}_{}.svg", user.name, policy.name);
+                            plots.push((file.clone(), plot::render_box(&bp).map_err(|e| perr(&file, e))?));
+                        }
                     }
                 }
             }
         }
-        // The reliabilities and q of run 0, first user and policy, every reading period.
+        // The reliabilities and q of run 0, first deployment, user and policy, every reading
+        // period.
         if let Some(r0) = runs.first() {
             for (k, dt) in self.params.reading_periods_s.iter().enumerate() {
-                let Some(ci) = self.cells.iter().position(|c| c.period == k && c.user == 0 && c.policy == 0) else {
+                let Some(ci) =
+                    self.cells.iter().position(|c| c.set == 0 && c.period == k && c.user == 0 && c.policy == 0)
+                else {
                     continue;
                 };
                 let s = &r0.cells[ci].series;
@@ -507,4 +545,44 @@ impl AuthorityStudy {
         }
         Ok(plots)
     }
+}
+
+/// The placement study's deployment for the route (thesis ch. 4 on one path): candidates on a
+/// lattice, the clauses of the route walked at the users' speed and sampled at the encoder
+/// period (the NBE grows from `N` until `u_p > xi`), and the greedy cover with one landmark
+/// per clause, pruned of redundant picks.
+fn placed(
+    world: &World,
+    params: &AuthorityParams,
+    path: &FrenetPath,
+    xi_m: f64,
+    spacing_m: Option<f64>,
+) -> std::result::Result<Vec<[f64; 2]>, String> {
+    use super::placement::clauses::{Platform, path_clauses};
+    use super::placement::cover::CoverProblem;
+    let Body::FriWalk(fw) = &params.body else { return Err("the walker must be a FriWalk".into()) };
+    let dt_s = fw.odometry_period_s;
+    let step_m = params.speed_mps * dt_s;
+    let n = (path.length_m() / step_m).floor() as usize;
+    let samples = (0..=n)
+        .map(|k| {
+            let p = path.at(k as f64 * step_m).pose;
+            locus_worlds::paths::PathSample { t_s: k as f64 * dt_s, x_m: p.x_m, y_m: p.y_m }
+        })
+        .collect();
+    let route = locus_worlds::paths::RecordedPath { id: 0, samples };
+    let (r_in, _) = params.camera.sda.inscribed_circle();
+    let spacing = spacing_m.unwrap_or_else(|| locus_worlds::candidates::spacing_for_sda(r_in));
+    let candidates = locus_worlds::candidates::lattice(world, spacing, &[], None).map_err(|e| e.to_string())?;
+    if candidates.is_empty() {
+        return Err("no candidate location lies on the free floor".into());
+    }
+    let index = LandmarkIndex::new(&candidates, params.camera.sda.r_max_m.max(0.5));
+    let platform = Platform { body: &params.body, camera: &params.camera, rgbd: None, xi_m, dt_s };
+    let clauses = path_clauses(world, &platform, &index, &route);
+    let mut problem = CoverProblem::new(candidates.len(), clauses.clauses).map_err(|e| e.to_string())?;
+    problem.reduce();
+    let picked = problem.greedy(1);
+    let chosen = problem.prune(&picked, 1);
+    Ok(chosen.iter().map(|&i| candidates[i as usize]).collect())
 }

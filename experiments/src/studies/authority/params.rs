@@ -14,8 +14,8 @@ use serde::{Deserialize, Serialize};
 pub struct AuthorityParams {
     /// The desired path: a polyline smoothed with circular corners.
     pub path: PathSpec,
-    /// The deployed landmarks.
-    pub landmarks: LandmarkSpec,
+    /// The landmark deployments compared (each a cell dimension, on the same noise).
+    pub landmarks: Vec<LandmarkSet>,
     /// The walker: its odometry model (a FriWalk: `E` and the period `t_s`).
     pub body: Body,
     /// The landmark camera (SDA, mount, miss probability, pose-fix covariance `N`).
@@ -96,6 +96,16 @@ impl PathSpec {
     }
 }
 
+/// A named landmark deployment.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LandmarkSet {
+    /// Name in outputs.
+    pub name: String,
+    /// Where the landmarks are.
+    pub at: LandmarkSpec,
+}
+
 /// Where the landmarks are.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum LandmarkSpec {
@@ -105,6 +115,15 @@ pub enum LandmarkSpec {
     AlongPath {
         /// m.
         spacing_m: f64,
+    },
+    /// Where the placement study (thesis ch. 4) puts them for this route: the greedy cover of
+    /// the route's clauses, so that the NBE of a walker on the route keeps `u_p <= xi_m`.
+    Placed {
+        /// Target uncertainty `xi`, m (at least `u_p(N)` of the camera).
+        xi_m: f64,
+        /// Candidate lattice spacing, m (absent: from the camera's SDA, as the placement study).
+        #[serde(default)]
+        candidate_spacing_m: Option<f64>,
     },
 }
 
@@ -154,13 +173,44 @@ impl AuthorityParams {
                 format!("is {:.2} m long, shorter than the {body_m:.2} m walker", path.length_m()),
             ));
         }
-        match &self.landmarks {
-            LandmarkSpec::Points(p) => {
-                if let Some(i) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
-                    return Err(InputError::field(format!("study.landmarks[{i}]"), "must be finite"));
+        if self.landmarks.is_empty() {
+            return Err(InputError::field("study.landmarks", "must list at least one deployment"));
+        }
+        for (k, set) in self.landmarks.iter().enumerate() {
+            let at = format!("study.landmarks[{k}]");
+            check_file_name(&format!("{at}.name"), &set.name)?;
+            if self.landmarks[..k].iter().any(|o| o.name == set.name) {
+                return Err(InputError::field(format!("{at}.name"), format!("name {:?} is used twice", set.name)));
+            }
+            match &set.at {
+                LandmarkSpec::Points(p) => {
+                    if let Some(i) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
+                        return Err(InputError::field(format!("{at}.at[{i}]"), "must be finite"));
+                    }
+                }
+                LandmarkSpec::AlongPath { spacing_m } => positive(&format!("{at}.at.spacing_m"), *spacing_m)?,
+                LandmarkSpec::Placed { xi_m, candidate_spacing_m } => {
+                    positive(&format!("{at}.at.xi_m"), *xi_m)?;
+                    let up_n = locus_robots::metrics::u_p(&self.camera.covariance.matrix());
+                    if *xi_m < up_n {
+                        return Err(InputError::field(
+                            format!("{at}.at.xi_m"),
+                            format!(
+                                "must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a fix, got {xi_m}"
+                            ),
+                        ));
+                    }
+                    if let Some(s) = candidate_spacing_m {
+                        positive(&format!("{at}.at.candidate_spacing_m"), *s)?;
+                        if *s < 0.05 {
+                            return Err(InputError::field(
+                                format!("{at}.at.candidate_spacing_m"),
+                                format!("must be at least 0.05 m, got {s}"),
+                            ));
+                        }
+                    }
                 }
             }
-            LandmarkSpec::AlongPath { spacing_m } => positive("study.landmarks.spacing_m", *spacing_m)?,
         }
         if self.policies.is_empty() {
             return Err(InputError::field("study.policies", "must list at least one policy"));
@@ -215,6 +265,7 @@ impl AuthorityParams {
 pub const REFERENCE: &[Section] = &[
     AuthorityParams::REFERENCE,
     PathSpec::REFERENCE,
+    LandmarkSet::REFERENCE,
     LandmarkSpec::REFERENCE,
     FOLLOWER,
     APPROACH,
@@ -233,7 +284,12 @@ impl AuthorityParams {
                 action is reliable. `Authority(...)`; the study brings its own walker (`robots: []`).",
         shape: Shape::Fields(&[
             Field::required("path", "study.authority.path", "", "The desired path; the walker starts at its start."),
-            Field::required("landmarks", "study.authority.landmarks", "", "The deployed ArUco landmarks."),
+            Field::required(
+                "landmarks",
+                "[study.authority.landmarks, ...]",
+                "",
+                "The landmark deployments compared (at least one).",
+            ),
             Field::required("body", "body", "", "The walker: a `FriWalk(...)` (its E and encoder period t_s)."),
             Field::with_default("camera", "sensor.aruco", "", "()", "The landmark camera (SDA, mount, misses, N)."),
             Field::with_default(
@@ -292,17 +348,43 @@ impl PathSpec {
     };
 }
 
-impl LandmarkSpec {
+impl LandmarkSet {
     /// Its section of the experiment reference.
     pub const REFERENCE: Section = Section {
         name: "study.authority.landmarks",
-        about: "Where the landmarks are: `landmarks:` of the authority study.",
+        about: "A named landmark deployment: an entry of the authority study's `landmarks: [...]`.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs (letters, digits, `_`, `-`; unique)."),
+            Field::required("at", "study.authority.landmarks.at", "", "Where the landmarks are."),
+        ]),
+    };
+}
+
+impl LandmarkSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.authority.landmarks.at",
+        about: "Where a deployment's landmarks are: `at:` of a landmark set.",
         shape: Shape::Variants(&[
             Variant { name: "Points", payload: Payload::Value("[[x, y], ...]"), about: "Listed positions, m." },
             Variant::fields(
                 "AlongPath",
                 &[Field::required("spacing_m", "number", "m", "Spacing along the path (> 0).")],
                 "On the path every spacing_m (thesis 5.3: one always in view of a walker on the path).",
+            ),
+            Variant::fields(
+                "Placed",
+                &[
+                    Field::required("xi_m", "number", "m", "Target uncertainty xi (at least u_p(N))."),
+                    Field::optional(
+                        "candidate_spacing_m",
+                        "number",
+                        "m",
+                        "from the SDA",
+                        "Candidate lattice spacing, >= 0.05 (absent: from the SDA's inscribed circle).",
+                    ),
+                ],
+                "Where the placement study (ch. 4) puts them for this route: the greedy cover keeping u_p <= xi.",
             ),
         ]),
     };
