@@ -2,6 +2,7 @@
 
 use crate::error::InputError;
 use crate::schema::{Experiment, InitialSigma, check_file_name, non_negative, positive};
+use crate::studies::placement::params::{check_candidate_spacing, check_xi};
 use locus_robots::authority::{Approach, FrenetPath, Guard, PathFollower, Policy, User, UserModel};
 use locus_robots::kinematics::Body;
 use locus_sensors::reference::{Field, Payload, Section, Shape, Variant};
@@ -190,24 +191,9 @@ impl AuthorityParams {
                 }
                 LandmarkSpec::AlongPath { spacing_m } => positive(&format!("{at}.at.spacing_m"), *spacing_m)?,
                 LandmarkSpec::Placed { xi_m, candidate_spacing_m } => {
-                    positive(&format!("{at}.at.xi_m"), *xi_m)?;
-                    let up_n = locus_robots::metrics::u_p(&self.camera.covariance.matrix());
-                    if *xi_m < up_n {
-                        return Err(InputError::field(
-                            format!("{at}.at.xi_m"),
-                            format!(
-                                "must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a fix, got {xi_m}"
-                            ),
-                        ));
-                    }
+                    check_xi(&format!("{at}.at.xi_m"), *xi_m, &self.camera)?;
                     if let Some(s) = candidate_spacing_m {
-                        positive(&format!("{at}.at.candidate_spacing_m"), *s)?;
-                        if *s < 0.05 {
-                            return Err(InputError::field(
-                                format!("{at}.at.candidate_spacing_m"),
-                                format!("must be at least 0.05 m, got {s}"),
-                            ));
-                        }
+                        check_candidate_spacing(&format!("{at}.at.candidate_spacing_m"), *s)?;
                     }
                 }
             }

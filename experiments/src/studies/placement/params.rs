@@ -279,24 +279,9 @@ impl PlacementParams {
         if p.compare_without_rgbd && p.rgbd.is_none() {
             return Err(InputError::field("study.compare_without_rgbd", "needs an `rgbd` camera to compare against"));
         }
-        let up_n = locus_robots::metrics::u_p(&p.camera.covariance.matrix());
-        if p.xi_m < up_n {
-            return Err(InputError::field(
-                "study.xi_m",
-                format!(
-                    "must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a landmark fix, got {}",
-                    p.xi_m
-                ),
-            ));
-        }
+        check_xi("study.xi_m", p.xi_m, &p.camera)?;
         if let Some(s) = p.candidate_spacing_m {
-            positive("study.candidate_spacing_m", s)?;
-            if s < 0.05 {
-                return Err(InputError::field(
-                    "study.candidate_spacing_m",
-                    format!("must be at least 0.05 m, got {s}"),
-                ));
-            }
+            check_candidate_spacing("study.candidate_spacing_m", s)?;
         }
         for (i, z) in p.no_landmark_zones.iter().enumerate() {
             if z.len() < 3 || z.iter().flatten().any(|v| !v.is_finite()) {
@@ -357,4 +342,28 @@ impl PlacementParams {
         }
         Ok(())
     }
+}
+
+/// A placement target `xi` must be reachable: at least `u_p(N)`, the uncertainty right after
+/// a fix of `camera` (shared by every study that places landmarks).
+pub(crate) fn check_xi(field: &str, xi_m: f64, camera: &locus_sensors::camera::ArucoCamera) -> Result<(), InputError> {
+    positive(field, xi_m)?;
+    let up_n = locus_robots::metrics::u_p(&camera.covariance.matrix());
+    if xi_m < up_n {
+        return Err(InputError::field(
+            field,
+            format!("must be at least u_p(N) = {up_n:.4} m, the uncertainty right after a landmark fix, got {xi_m}"),
+        ));
+    }
+    Ok(())
+}
+
+/// A candidate lattice spacing: positive and at least 5 cm (finer lattices only multiply the
+/// clauses).
+pub(crate) fn check_candidate_spacing(field: &str, s: f64) -> Result<(), InputError> {
+    positive(field, s)?;
+    if s < 0.05 {
+        return Err(InputError::field(field, format!("must be at least 0.05 m, got {s}")));
+    }
+    Ok(())
 }
