@@ -10,11 +10,13 @@ pub mod camera;
 pub mod model;
 pub mod params;
 pub mod reference;
+pub mod rfid;
 pub mod rgbd;
 pub mod uwb;
 
 pub use camera::{ArucoCamera, CameraMount, FRIWALK_CAMERA_MOUNT, LandmarkIndex, PoseCovariance, SDA_TOLERANCE_M, Sda};
 pub use model::{MeasurementModel, PoseFix, RangeToPoints};
 pub use params::ParamError;
+pub use rfid::{AntennaMount, RadialSpeed};
 pub use rgbd::{RgbdCamera, WallLine, WallLines, wrap_line_angle};
 pub use uwb::{DataRate, EnergyModel, Exchange, FrameKind, FrameSlot, Phy, Prf, RangeErrorModel, TwrScheme};
