@@ -12,7 +12,8 @@
 //! - [`process`]: one module per sensor or radio, each scheduling its own events: the
 //!   landmark and RGB-D cameras ([`process::camera`]), UWB ranging on a shared medium
 //!   ([`process::uwb`]: frames with DW1000 airtime, collisions, ALOHA / CSMA / TDMA access,
-//!   SS-/DS-TWR rounds);
+//!   SS-/DS-TWR rounds), passive UHF RFID tags read for their radial speed
+//!   ([`process::rfid`]);
 //! - [`Sink`] ([`telemetry`]): how files, recordings and study metrics observe a run, and
 //!   what they declare interest in.
 #![warn(missing_docs)]
@@ -27,6 +28,7 @@ pub mod time;
 
 pub use process::Sensors;
 pub use process::camera::CameraConfig;
+pub use process::rfid::{Beam, ReaderConfig, ReaderMode, ReaderStats};
 pub use process::uwb::{Access, RadioConfig, RadioReport, TagConfig, TagStats};
 pub use sim::Simulation;
 pub use sim::config::{EngineError, RobotConfig, RunReport, SimConfig, SimulationBuilder};

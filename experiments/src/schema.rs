@@ -117,7 +117,8 @@ impl Experiment {
 /// Where the world comes from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum WorldSource {
-    /// A built-in world by name (`uwb_arena`, `uwb_hall`, `corridor`, `floor`, `rfid_corridor`).
+    /// A built-in world by name (`uwb_arena`, `uwb_hall`, `corridor`, `floor`, `rfid_corridor`, `rfid_open`,
+    /// `walker_lab`).
     Builtin(String),
     /// A RON map file, relative to the experiment file.
     File(String),

@@ -336,7 +336,8 @@ pub struct World {
     index: Index,
 }
 
-const BUILTIN_NAMES: [&str; 6] = ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor", "walker_lab"];
+const BUILTIN_NAMES: [&str; 7] =
+    ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor", "rfid_open", "walker_lab"];
 
 fn builtin_source(name: &str) -> Option<&'static str> {
     match name {
@@ -345,6 +346,7 @@ fn builtin_source(name: &str) -> Option<&'static str> {
         "corridor" => Some(include_str!("../maps/corridor.ron")),
         "floor" => Some(include_str!("../maps/floor.ron")),
         "rfid_corridor" => Some(include_str!("../maps/rfid_corridor.ron")),
+        "rfid_open" => Some(include_str!("../maps/rfid_open.ron")),
         "walker_lab" => Some(include_str!("../maps/walker_lab.ron")),
         _ => None,
     }
@@ -885,7 +887,7 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "unknown built-in world `flor` (built-in worlds: uwb_arena, uwb_hall, corridor, floor, rfid_corridor, \
-             walker_lab); \
+             rfid_open, walker_lab); \
              to load a map file give its path, e.g. `my_world.ron`"
         );
         assert!(matches!(World::resolve("flor", Path::new(".")), Err(WorldError::UnknownBuiltin { .. })));

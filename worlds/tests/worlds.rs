@@ -9,7 +9,10 @@ use proptest::prelude::*;
 
 #[test]
 fn every_builtin_loads_and_its_anchors_and_doors_are_free() {
-    assert_eq!(builtin_names(), ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor", "walker_lab"]);
+    assert_eq!(
+        builtin_names(),
+        ["uwb_arena", "uwb_hall", "corridor", "floor", "rfid_corridor", "rfid_open", "walker_lab"]
+    );
     for name in builtin_names() {
         let w = World::builtin(name).unwrap_or_else(|e| panic!("{name}: {e}"));
         for a in w.anchors() {

@@ -22,10 +22,11 @@
 //! the event that completed the reading, so two fusions at the same nanosecond (a landmark fix
 //! at an encoder sample and a UWB round that ends at that instant) apply in the order their
 //! events were scheduled, and within one encoder sample in the order of the [`Processes`]
-//! fields (camera, then UWB). Each fusion first brings the estimators to its instant (an
+//! fields (camera, then UWB, then RFID). Each fusion first brings the estimators to its instant (an
 //! encoder sample, unless one was already taken at that nanosecond).
 
 pub mod camera;
+pub mod rfid;
 pub mod uwb;
 
 use crate::queue::{EventQueue, Phase};
@@ -41,6 +42,7 @@ use locus_worlds::{Pose, World};
 use nalgebra::DVector;
 
 pub use camera::CameraConfig;
+pub use rfid::ReaderConfig;
 pub use uwb::TagConfig;
 
 /// The sensors a robot carries beyond its encoders, one optional configuration per process.
@@ -51,6 +53,8 @@ pub struct Sensors {
     pub tag: Option<TagConfig>,
     /// Cameras looking for landmarks (and walls) at every encoder sample.
     pub camera: Option<CameraConfig>,
+    /// A UHF RFID reader measuring the radial speed of the tags it reads.
+    pub rfid: Option<ReaderConfig>,
 }
 
 /// A sensor or radio of the simulation (static dispatch: see [`Processes`]).
@@ -88,6 +92,7 @@ pub(crate) enum ProcessEvent {
 pub(crate) struct Processes {
     pub camera: Option<camera::CameraProcess>,
     pub uwb: Option<uwb::UwbProcess>,
+    pub rfid: Option<rfid::RfidProcess>,
 }
 
 /// What a process sees of a robot when it is built.
@@ -101,7 +106,11 @@ pub(crate) struct RobotSetup<'a> {
 impl Processes {
     /// Builds every process the configuration asks for.
     pub fn new(cfg: &SimConfig, robots: &[RobotSetup<'_>]) -> Result<Self, EngineError> {
-        Ok(Self { camera: camera::CameraProcess::build(cfg, robots)?, uwb: uwb::UwbProcess::build(cfg, robots)? })
+        Ok(Self {
+            camera: camera::CameraProcess::build(cfg, robots)?,
+            uwb: uwb::UwbProcess::build(cfg, robots)?,
+            rfid: rfid::RfidProcess::build(cfg, robots)?,
+        })
     }
 
     pub fn on_encoder_sample(&mut self, pass: &mut EncoderPass<'_>) -> Result<(), EngineError> {
@@ -109,6 +118,9 @@ impl Processes {
             p.on_encoder_sample(pass)?;
         }
         if let Some(p) = &mut self.uwb {
+            p.on_encoder_sample(pass)?;
+        }
+        if let Some(p) = &mut self.rfid {
             p.on_encoder_sample(pass)?;
         }
         Ok(())
@@ -120,6 +132,9 @@ impl Processes {
         }
         if let Some(p) = &mut self.uwb {
             p.after_encoder_sample(&mut core.context(ProcessEvent::Uwb))?;
+        }
+        if let Some(p) = &mut self.rfid {
+            p.after_encoder_sample(&mut core.context(|e: NoEvent| match e {}))?;
         }
         Ok(())
     }

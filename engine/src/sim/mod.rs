@@ -236,6 +236,12 @@ impl Simulation {
         self.processes.uwb.as_ref().map(|u| u.report(self.now))
     }
 
+    /// Every robot's RFID reader statistics so far (`None` when no robot has a reader; a
+    /// `None` entry for a robot without one).
+    pub fn rfid_report(&self) -> Option<Vec<Option<crate::process::rfid::ReaderStats>>> {
+        self.processes.rfid.as_ref().map(|p| p.report())
+    }
+
     /// Runs to the end (duration, or every drive finished when so configured).
     pub fn run(&mut self, run_index: usize, sink: &mut dyn Sink) -> Result<RunReport, EngineError> {
         self.run_until(SimTime(u64::MAX), run_index, sink)

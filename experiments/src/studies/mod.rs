@@ -18,6 +18,7 @@
 pub mod authority;
 pub mod consistency;
 pub mod placement;
+pub mod rfid;
 pub mod tracking;
 
 use crate::error::{InputError, Result};
@@ -29,6 +30,7 @@ use consistency::{Consistency, ConsistencyParams};
 use locus_engine::Sink;
 use locus_sensors::reference::{Section, Shape, Variant};
 use placement::{Placement, PlacementParams};
+use rfid::{Rfid, RfidParams};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use tracking::{Tracking, TrackingParams};
@@ -50,6 +52,9 @@ pub enum StudySpec {
     /// Probabilistic authority sharing (thesis ch. 5): a walker steers its user along a path
     /// only while its control action is reliable under its localisation uncertainty.
     Authority(AuthorityParams),
+    /// RFID phase tracking (thesis ch. 7): encoders fused with the radial speeds of passive
+    /// UHF tags, per tag layout and path; observability along the path.
+    Rfid(RfidParams),
 }
 
 impl StudySpec {
@@ -93,6 +98,7 @@ impl StudySpec {
             StudySpec::Tracking(_) => "tracking",
             StudySpec::Placement(_) => "placement",
             StudySpec::Authority(_) => "authority",
+            StudySpec::Rfid(_) => "rfid",
         }
     }
 
@@ -100,7 +106,7 @@ impl StudySpec {
     /// then must fall on encoder samples).
     pub fn compares_estimates_at_log_samples(&self) -> bool {
         match self {
-            StudySpec::Consistency(_) | StudySpec::Tracking(_) => true,
+            StudySpec::Consistency(_) | StudySpec::Tracking(_) | StudySpec::Rfid(_) => true,
             // These studies lay out their own runs and score them themselves.
             StudySpec::Placement(_) | StudySpec::Authority(_) => false,
         }
@@ -113,7 +119,7 @@ impl StudySpec {
 
     /// The radius `lambda` of the guarantee `Pr[||e|| < lambda]` the study scores; a
     /// recording plots that probability. The placement bounds u_p by xi: Pr[||e|| < xi] is the
-    /// matching probability.
+    /// matching probability; the rfid study's divergence radius bounds the final error.
     pub fn guarantee_radius_m(&self) -> f64 {
         match self {
             StudySpec::Consistency(p) => p.lambda_m,
@@ -122,6 +128,7 @@ impl StudySpec {
             // The walker's position bound that matters is the path-following error: plot the
             // probability of staying within the goal radius.
             StudySpec::Authority(p) => p.goal_radius_m,
+            StudySpec::Rfid(p) => p.divergence_m,
         }
     }
 
@@ -132,6 +139,7 @@ impl StudySpec {
             StudySpec::Tracking(p) => p.validate(experiment),
             StudySpec::Placement(p) => p.validate(experiment),
             StudySpec::Authority(p) => p.validate(experiment),
+            StudySpec::Rfid(p) => p.validate(experiment),
         }
     }
 
@@ -145,6 +153,7 @@ impl StudySpec {
             // schema and the world.
             StudySpec::Placement(_) => Ok(Vec::new()),
             StudySpec::Authority(p) => AuthorityStudy::check(prepared, p),
+            StudySpec::Rfid(p) => Rfid::check(prepared, p),
         }
     }
 
@@ -155,6 +164,7 @@ impl StudySpec {
             StudySpec::Tracking(p) => task.with::<Tracking>(prepared, p),
             StudySpec::Placement(p) => task.with::<Placement>(prepared, p),
             StudySpec::Authority(p) => task.with::<AuthorityStudy>(prepared, p),
+            StudySpec::Rfid(p) => task.with::<Rfid>(prepared, p),
         }
     }
 }
