@@ -17,6 +17,7 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("authority_reading.ron", include_str!("../authority_reading.ron")),
     ("authority_floor.ron", include_str!("../authority_floor.ron")),
     ("authority_landmarks.ron", include_str!("../authority_landmarks.ron")),
+    ("rfid_observability.ron", include_str!("../rfid_observability.ron")),
 ];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).

@@ -72,6 +72,12 @@ pub struct RadialSpeed {
     pub omega_radps: f64,
     /// Variance of each radial speed, m^2/s^2 (thesis 7.3: (5 cm/s)^2).
     pub variance_m2ps2: f64,
+    /// The covariance of `(v, omega)` (m^2/s^2, m rad/s^2, rad^2/s^2) when they are measured
+    /// (the encoders' input a filter predicts with), and the state at which its effect is
+    /// linearised. The radial speeds are linear in `(v, omega)`, so an error of the input
+    /// moves every tag's prediction at once: `R` gains `J_u Cov(u) J_u^T`, correlated across
+    /// tags. `None` when the input is the truth.
+    pub input_noise: Option<(Vector3<f64>, nalgebra::Matrix2<f64>)>,
 }
 
 impl RadialSpeed {
@@ -121,7 +127,27 @@ impl crate::MeasurementModel for RadialSpeed {
         j
     }
     fn noise_covariance(&self) -> DMatrix<f64> {
-        DMatrix::from_diagonal_element(self.tags.len(), self.tags.len(), self.variance_m2ps2)
+        let n = self.tags.len();
+        let mut r = DMatrix::from_diagonal_element(n, n, self.variance_m2ps2);
+        if let Some((at, cov)) = &self.input_noise {
+            // d h / d v is h at unit speed and no turn, d h / d omega h turning at 1 rad/s.
+            let unit = |v_mps, omega_radps| RadialSpeed { v_mps, omega_radps, input_noise: None, ..self.clone() };
+            let (hv, hw) = (unit(1.0, 0.0).predict(at), unit(0.0, 1.0).predict(at));
+            for a in 0..n {
+                for b in 0..n {
+                    let ja = [hv[a], hw[a]];
+                    let jb = [hv[b], hw[b]];
+                    let mut acc = 0.0;
+                    for i in 0..2 {
+                        for j in 0..2 {
+                            acc += ja[i] * cov[(i, j)] * jb[j];
+                        }
+                    }
+                    r[(a, b)] += acc;
+                }
+            }
+        }
+        r
     }
 }
 

@@ -22,6 +22,7 @@ fn two_tags(v: f64, omega: f64) -> RadialSpeed {
         v_mps: v,
         omega_radps: omega,
         variance_m2ps2: 0.05f64.powi(2),
+        input_noise: None,
     }
 }
 
@@ -154,4 +155,24 @@ fn phase_wraps_quantises_and_unwraps_within_a_quarter_wavelength() {
     assert!((got - (10.0 - lambda / (2.0 * dt))).abs() < 1e-9, "got {got}");
     assert_eq!(unwrap_pair(a, b, 0.0, lambda), None);
     assert!(Phase { wavelength_m: 0.0, ..ph }.validate().is_err());
+}
+
+/// A measured input moves every prediction at once: `R` gains the correlated term
+/// `J_u Cov(u) J_u^T` with `J_u = [h(v = 1, omega = 0), h(v = 0, omega = 1)]`.
+#[test]
+fn input_noise_adds_a_correlated_term_to_r() {
+    let at = Vector3::new(3.0, 1.0, 0.2);
+    let cov = nalgebra::Matrix2::new(0.0025, 0.0, 0.0, 0.0289);
+    let plain = two_tags(1.0, 0.0);
+    let with = RadialSpeed { input_noise: Some((at, cov)), ..plain.clone() };
+    let (r0, r1) = (plain.noise_covariance(), with.noise_covariance());
+    assert_eq!(r0[(0, 1)], 0.0);
+    let hv = two_tags(1.0, 0.0).predict(&at);
+    // Antenna on the axle: turning on the spot does not move it, so only v's noise enters.
+    for a in 0..2 {
+        for b in 0..2 {
+            let want = r0[(a, b)] + hv[a] * 0.0025 * hv[b];
+            assert!((r1[(a, b)] - want).abs() < 1e-15, "R[{a},{b}] = {} vs {want}", r1[(a, b)]);
+        }
+    }
 }

@@ -18,7 +18,7 @@ use locus_robots::kinematics::{Body, OdometryInput};
 use locus_sensors::MeasurementModel;
 use locus_sensors::rfid::{AntennaMount, RadialSpeed, observability_matrix, observability_rank};
 use locus_worlds::{Pose, wrap_angle};
-use nalgebra::DVector;
+use nalgebra::{DVector, Matrix2};
 use rand_distr::{Distribution, StandardNormal};
 use std::sync::Arc;
 
@@ -35,6 +35,10 @@ pub struct ReaderConfig {
     pub beam: Option<Beam>,
     /// How tags are read.
     pub mode: ReaderMode,
+    /// When set, the filters' `R` also carries the encoders' `(v, omega)` noise, which moves
+    /// every predicted radial speed at once (linearised at the first estimator's prior; see
+    /// [`RadialSpeed::input_noise`]). Unset, `R` is the reader's noise alone, as the thesis.
+    pub input_noise_in_r: bool,
     /// When set, the rank of the observability matrix (7.11) of the true pose, motion and
     /// tags read is counted at every read, with this relative singular-value threshold.
     pub rank_threshold: Option<f64>,
@@ -133,6 +137,21 @@ pub(crate) struct RfidProcess {
     readers: Vec<Option<Box<ReaderState>>>,
 }
 
+/// The covariance of the `(v, omega)` of an encoder reading over `dt_s`, from the body's
+/// covariance of its native input (wheel displacements of a unicycle, velocities of a FriWalk).
+fn velocity_covariance(body: &Body, input: &OdometryInput, dt_s: f64) -> Matrix2<f64> {
+    let native = body.input_covariance(input);
+    match body {
+        Body::Unicycle(u) => {
+            // v = (L + R) / (2 dt), omega = (R - L) / (b dt).
+            let (a, b) = (0.5 / dt_s, 1.0 / (u.track_width_m * dt_s));
+            let t = Matrix2::new(a, a, -b, b);
+            t * native * t.transpose()
+        }
+        Body::FriWalk(_) => native,
+    }
+}
+
 /// `(v, omega)` of an encoder reading (or a true input) over `dt_s`.
 fn velocities(body: &Body, input: &OdometryInput, dt_s: f64) -> (f64, f64) {
     match body {
@@ -215,6 +234,7 @@ impl Process for RfidProcess {
                 v_mps: v_true,
                 omega_radps: w_true,
                 variance_m2ps2: sigma_mps * sigma_mps,
+                input_noise: None,
             };
             let state = s.truth.to_vector();
             if let Some(threshold) = st.cfg.rank_threshold {
@@ -232,7 +252,11 @@ impl Process for RfidProcess {
             }
             st.stats.fusions += 1;
             // The filters predict with the encoders' motion, as (7.8) takes v from (7.4).
-            let model = RadialSpeed { v_mps: v_enc, omega_radps: w_enc, ..truth_model };
+            let input_noise = st
+                .cfg
+                .input_noise_in_r
+                .then(|| (r.estimators[0].pose().to_vector(), velocity_covariance(&r.body, &s.reading, dt_s)));
+            let model = RadialSpeed { v_mps: v_enc, omega_radps: w_enc, input_noise, ..truth_model };
             r.fuse(s.truth, s.now, &model, &z, false)?;
             Ok(())
         })

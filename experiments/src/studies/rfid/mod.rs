@@ -27,6 +27,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::sync::Arc;
 
+/// Spacing of the RMSE curves in `summary.json`, s.
+const CURVE_STEP_S: f64 = 5.0;
+
 /// One (trajectory, layout) pair, ready to simulate.
 struct Cell {
     trajectory: usize,
@@ -225,6 +228,7 @@ impl Study for Rfid {
                     beam: r.beam.map(|b| Beam { boresight_rad: b.boresight_rad, half_width_rad: b.half_width_rad }),
                     mode,
                     rank_threshold: Some(params.rank_threshold),
+                    input_noise_in_r: r.input_noise_in_r,
                 };
                 let robot =
                     RobotConfig { sensors: Sensors { rfid: Some(reader), ..robot.sensors.clone() }, ..robot.clone() };
@@ -272,7 +276,7 @@ impl Study for Rfid {
                 })
                 .collect();
             // Non-finite final errors (a filter that blew up) count as diverged.
-            let diverged = final_err.iter().filter(|e| !(**e <= self.params.divergence_m)).count();
+            let diverged = final_err.iter().filter(|e| !e.is_finite() || **e > self.params.divergence_m).count();
             let mut all: Vec<f64> = runs
                 .iter()
                 .flat_map(|r| r.cells[c].ex_m.iter().zip(&r.cells[c].ey_m).map(|(x, y)| x.hypot(*y)))
@@ -285,11 +289,16 @@ impl Study for Rfid {
                 reads += cr.reads.iter().sum::<u64>();
                 in_range += cr.in_range_s.iter().sum::<f64>();
                 fusions += cr.fusions;
-                for k in 0..4 {
-                    ranks[k] += cr.rank_counts[k];
+                for (acc, n) in ranks.iter_mut().zip(&cr.rank_counts) {
+                    *acc += n;
                 }
             }
             let last = |v: &[f64]| v.last().copied().unwrap_or(f64::NAN);
+            // The RMSE curves every `CURVE_STEP_S` for readers of summary.json (the plots
+            // have every log sample).
+            let step = ((CURVE_STEP_S / log_s).round() as usize).max(1);
+            let pick = |v: &[f64]| v.iter().step_by(step).map(|e| num(*e)).collect::<Vec<_>>();
+            let position: Vec<f64> = rx.iter().zip(&ry).map(|(x, y)| x.hypot(*y)).collect();
             cells_json.push(json!({
                 "trajectory": self.trajectory_names[cell.trajectory],
                 "layout": self.params.layouts[cell.layout].name,
@@ -297,6 +306,15 @@ impl Study for Rfid {
                 "final_rmse": {"x_m": num(last(&rx)), "y_m": num(last(&ry)), "theta_rad": num(last(&rt))},
                 "final_position_error_m": {
                     "p50": num(quantile(&{ let mut s = final_err.clone(); s.sort_by(f64::total_cmp); s }, 0.5)),
+                },
+                // Far from every tag (the ends of the x line) the radial speeds tell little and
+                // the error grows again however many tags there are: how close the filter got
+                // is what says whether it converged at all.
+                "min_rmse_position_m": num(position.iter().copied().fold(f64::INFINITY, f64::min)),
+                "rmse_curve": {
+                    "step_s": step as f64 * log_s,
+                    "position_m": pick(&position),
+                    "theta_rad": pick(&rt),
                 },
                 "diverged_runs": diverged,
                 "runs": runs.len(),

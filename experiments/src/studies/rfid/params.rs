@@ -46,6 +46,11 @@ pub struct ReaderSpec {
     pub beam: Option<BeamSpec>,
     /// How tags are read.
     pub mode: ReaderModeSpec,
+    /// Whether the filter's measurement covariance also carries the encoders' `(v, omega)`
+    /// noise, with which it predicts every radial speed (default false: the reader's noise
+    /// only, as the thesis).
+    #[serde(default)]
+    pub input_noise_in_r: bool,
 }
 
 /// The antenna's beam in the body frame.
