@@ -28,7 +28,7 @@ pub mod time;
 
 pub use process::Sensors;
 pub use process::camera::CameraConfig;
-pub use process::rfid::{Beam, ReaderConfig, ReaderMode, ReaderStats};
+pub use process::rfid::{Beam, Gen2Config, ReaderConfig, ReaderMode, ReaderStats};
 pub use process::uwb::{Access, RadioConfig, RadioReport, TagConfig, TagStats};
 pub use sim::Simulation;
 pub use sim::config::{EngineError, RobotConfig, RunReport, SimConfig, SimulationBuilder};

@@ -70,8 +70,8 @@ pub struct RadialSpeed {
     pub v_mps: f64,
     /// Yaw rate, rad/s.
     pub omega_radps: f64,
-    /// Variance of each radial speed, m^2/s^2 (thesis 7.3: (5 cm/s)^2).
-    pub variance_m2ps2: f64,
+    /// Variance of each radial speed, m^2/s^2 (thesis 7.3: (5 cm/s)^2), one per tag read.
+    pub variances_m2ps2: Vec<f64>,
     /// The covariance of `(v, omega)` (m^2/s^2, m rad/s^2, rad^2/s^2) when they are measured
     /// (the encoders' input a filter predicts with), and the state at which its effect is
     /// linearised. The radial speeds are linear in `(v, omega)`, so an error of the input
@@ -128,7 +128,7 @@ impl crate::MeasurementModel for RadialSpeed {
     }
     fn noise_covariance(&self) -> DMatrix<f64> {
         let n = self.tags.len();
-        let mut r = DMatrix::from_diagonal_element(n, n, self.variance_m2ps2);
+        let mut r = DMatrix::from_diagonal(&DVector::from_column_slice(&self.variances_m2ps2));
         if let Some((at, cov)) = &self.input_noise {
             // d h / d v is h at unit speed and no turn, d h / d omega h turning at 1 rad/s.
             let unit = |v_mps, omega_radps| RadialSpeed { v_mps, omega_radps, input_noise: None, ..self.clone() };
@@ -439,5 +439,111 @@ impl Scalar for Jet {
     fn sqrt(self) -> Self {
         let r = self.value.sqrt();
         self.chain(r, 0.5 / r, -0.25 / (r * r * r))
+    }
+}
+
+/// How a Gen2 tag encodes its backscatter (ISO 18000-63): FM0 or Miller with `M` subcarrier
+/// cycles per bit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TagEncoding {
+    /// FM0 baseband, one BLF cycle per bit.
+    Fm0,
+    /// Miller, M = 2.
+    Miller2,
+    /// Miller, M = 4 (dense-reader mode).
+    Miller4,
+    /// Miller, M = 8.
+    Miller8,
+}
+
+impl TagEncoding {
+    /// BLF cycles per bit.
+    pub fn cycles_per_bit(self) -> f64 {
+        match self {
+            Self::Fm0 => 1.0,
+            Self::Miller2 => 2.0,
+            Self::Miller4 => 4.0,
+            Self::Miller8 => 8.0,
+        }
+    }
+
+    /// Preamble length in bits (TRext = 0: FM0 6 symbols, Miller 10).
+    fn preamble_bits(self) -> f64 {
+        if self == Self::Fm0 { 6.0 } else { 10.0 }
+    }
+}
+
+/// The EPC Gen2 air link of a reader: what sets the length of every inventory slot.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gen2Link {
+    /// Reader data-0 symbol, us (6.25, 12.5 or 25).
+    pub tari_us: f64,
+    /// Backscatter link frequency, kHz (40-640).
+    pub blf_khz: f64,
+    /// The tags' encoding.
+    pub encoding: TagEncoding,
+}
+
+impl Default for Gen2Link {
+    /// The fastest common profile: Tari 6.25 us, BLF 640 kHz, FM0.
+    fn default() -> Self {
+        Self { tari_us: 6.25, blf_khz: 640.0, encoding: TagEncoding::Fm0 }
+    }
+}
+
+/// Durations of the slots of an inventory round, s.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlotTimes {
+    /// A slot in which exactly one tag answered and its EPC was read (QueryRep, RN16, ACK,
+    /// EPC).
+    pub success_s: f64,
+    /// A slot nobody answered (QueryRep, then the reader waits out T1 + T3).
+    pub empty_s: f64,
+    /// A slot in which several RN16s collided (QueryRep, garbled RN16, T2).
+    pub collision_s: f64,
+    /// What the Query that opens a round costs beyond a QueryRep.
+    pub query_extra_s: f64,
+}
+
+impl Gen2Link {
+    /// Checks Tari in [6.25, 25] us and BLF in [40, 640] kHz.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if !(6.25..=25.0).contains(&self.tari_us) {
+            return Err(ParamError::new("tari_us", format!("must be in [6.25, 25] us, got {}", self.tari_us)));
+        }
+        if !(40.0..=640.0).contains(&self.blf_khz) {
+            return Err(ParamError::new("blf_khz", format!("must be in [40, 640] kHz, got {}", self.blf_khz)));
+        }
+        Ok(())
+    }
+
+    /// Slot durations from the link timing of ISO 18000-63: reader symbols of Tari (data-0)
+    /// and 1.75 Tari (data-1, so RTcal = 2.75 Tari; commands average 1.375 Tari per bit),
+    /// a 12.5 us delimiter, TRcal = DR / BLF with DR = 64/3; tag bits of M / BLF with their
+    /// preamble and a dummy bit; T1 = max(RTcal, 10 / BLF), T2 = 5 / BLF, T3 = T1.
+    /// Commands: Query 22 bits, QueryRep 4, ACK 18; replies: RN16 16 bits, PC + EPC-96 +
+    /// CRC 128 bits. (sensor-facts: FM0 / 640 kHz / Tari 6.25 us gives ~0.55 / 0.1 / 0.15 ms.)
+    pub fn slot_times(&self) -> SlotTimes {
+        let tari = self.tari_us * 1e-6;
+        let blf = self.blf_khz * 1e3;
+        let rtcal = 2.75 * tari;
+        let trcal = 64.0 / 3.0 / blf;
+        let reader_bit = 1.375 * tari;
+        let frame_sync = 12.5e-6 + tari + rtcal;
+        let tag_bit = self.encoding.cycles_per_bit() / blf;
+        let reply = |bits: f64| (self.encoding.preamble_bits() + bits + 1.0) * tag_bit;
+        let t1 = rtcal.max(10.0 / blf);
+        let t2 = 5.0 / blf;
+        let query_rep = frame_sync + 4.0 * reader_bit;
+        let query = frame_sync + trcal + 22.0 * reader_bit;
+        let ack = frame_sync + 18.0 * reader_bit;
+        let collision = query_rep + t1 + reply(16.0) + t2;
+        SlotTimes {
+            success_s: collision + ack + t1 + reply(128.0) + t2,
+            empty_s: query_rep + 2.0 * t1,
+            collision_s: collision,
+            query_extra_s: query - query_rep,
+        }
     }
 }

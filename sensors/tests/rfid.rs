@@ -21,7 +21,7 @@ fn two_tags(v: f64, omega: f64) -> RadialSpeed {
         mount: AntennaMount::default(),
         v_mps: v,
         omega_radps: omega,
-        variance_m2ps2: 0.05f64.powi(2),
+        variances_m2ps2: vec![0.05f64.powi(2); 2],
         input_noise: None,
     }
 }
@@ -109,11 +109,15 @@ fn table_7_1_singular_sets() {
 /// the rank of (7.11) cannot see; the `rfid` study shows the filter converging there.
 #[test]
 fn one_tag_never_three_tags_on_the_line() {
-    let one = RadialSpeed { tags: vec![[0.0, 5.0]], ..two_tags(1.0, 0.4) };
+    let one = RadialSpeed { tags: vec![[0.0, 5.0]], variances_m2ps2: vec![0.0025], ..two_tags(1.0, 0.4) };
     for (x, y, th) in [(1.0, 2.0, 0.3), (-3.0, 4.0, 2.0), (6.0, -1.0, -1.0)] {
         assert!(rank(&one, x, y, th) <= 2);
     }
-    let three = RadialSpeed { tags: vec![[0.0, 5.0], [0.0, -5.0], [5.0, 0.0]], ..two_tags(1.0, 0.0) };
+    let three = RadialSpeed {
+        tags: vec![[0.0, 5.0], [0.0, -5.0], [5.0, 0.0]],
+        variances_m2ps2: vec![0.0025; 3],
+        ..two_tags(1.0, 0.0)
+    };
     for theta in [0.3, -0.7, 2.5] {
         let (x, y) = (1.5, 1.5 * f64::tan(theta) + L);
         assert!(rank(&two_tags(1.0, 0.0), x, y, theta) < 3);
@@ -175,4 +179,20 @@ fn input_noise_adds_a_correlated_term_to_r() {
             assert!((r1[(a, b)] - want).abs() < 1e-15, "R[{a},{b}] = {} vs {want}", r1[(a, b)]);
         }
     }
+}
+
+/// Slot lengths against sensor-facts.md (rough figures, so 15 %): FM0 / 640 kHz / Tari
+/// 6.25 us: success 0.55 ms, empty 0.1 ms, collision 0.15 ms; Miller-4 / 250 kHz / Tari 25 us:
+/// success 3.7 ms.
+#[test]
+fn gen2_slot_times_match_sensor_facts() {
+    use locus_sensors::rfid::{Gen2Link, TagEncoding};
+    let near = |got: f64, want: f64| (got / want - 1.0).abs() < 0.15;
+    let fast = Gen2Link::default().slot_times();
+    assert!(near(fast.success_s, 0.55e-3), "{fast:?}");
+    assert!(near(fast.empty_s, 0.1e-3), "{fast:?}");
+    assert!(near(fast.collision_s, 0.15e-3), "{fast:?}");
+    let dense = Gen2Link { tari_us: 25.0, blf_khz: 250.0, encoding: TagEncoding::Miller4 }.slot_times();
+    assert!(near(dense.success_s, 3.7e-3), "{dense:?}");
+    assert!(Gen2Link { blf_khz: 800.0, ..Gen2Link::default() }.validate().is_err());
 }

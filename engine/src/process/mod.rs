@@ -86,6 +86,7 @@ pub enum NoEvent {}
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum ProcessEvent {
     Uwb(uwb::Event),
+    Rfid(rfid::Event),
 }
 
 /// Every process of a simulation; a field each, in the order they run at an encoder sample.
@@ -134,7 +135,7 @@ impl Processes {
             p.after_encoder_sample(&mut core.context(ProcessEvent::Uwb))?;
         }
         if let Some(p) = &mut self.rfid {
-            p.after_encoder_sample(&mut core.context(|e: NoEvent| match e {}))?;
+            p.after_encoder_sample(&mut core.context(ProcessEvent::Rfid))?;
         }
         Ok(())
     }
@@ -143,6 +144,10 @@ impl Processes {
         match event {
             ProcessEvent::Uwb(e) => match &mut self.uwb {
                 Some(p) => p.handle(e, &mut core.context(ProcessEvent::Uwb)),
+                None => Ok(()),
+            },
+            ProcessEvent::Rfid(e) => match &mut self.rfid {
+                Some(p) => p.handle(e, &mut core.context(ProcessEvent::Rfid)),
                 None => Ok(()),
             },
         }

@@ -11,7 +11,7 @@
 
 pub mod params;
 
-pub use params::{BeamSpec, LayoutSpec, ReaderModeSpec, ReaderSpec, RfidParams, TrajectorySpec};
+pub use params::{BeamSpec, Gen2Spec, LayoutSpec, ReaderModeSpec, ReaderSpec, RfidParams, TrajectorySpec};
 
 use super::{Report, Study};
 use crate::error::{Error, Result};
@@ -19,8 +19,8 @@ use crate::output::{Csv, fmt_f64};
 use crate::plot;
 use crate::setup::Prepared;
 use locus_engine::{
-    Beam, EventMask, Interests, ReaderConfig, ReaderMode, RobotConfig, RobotSample, Sensors, SimConfig, SimTime,
-    Simulation, Sink, Tee,
+    Beam, EventMask, Gen2Config, Interests, ReaderConfig, ReaderMode, RobotConfig, RobotSample, Sensors, SimConfig,
+    SimTime, Simulation, Sink, Tee,
 };
 use locus_worlds::wrap_angle;
 use serde::{Deserialize, Serialize};
@@ -62,6 +62,12 @@ pub struct CellRun {
     pub fusions: u64,
     /// Fusions by the rank (0..=3) of the true observability matrix.
     pub rank_counts: [u64; 4],
+    /// Gen2: slots by outcome (success, empty, collision).
+    pub slots: [u64; 3],
+    /// Gen2: radial-speed pairs fused, dropped as ambiguous, fused on the wrong branch.
+    pub pairs: [u64; 3],
+    /// Gen2: reads whose previous read was on another channel.
+    pub hop_breaks: u64,
 }
 
 /// The record of one run: one entry per cell.
@@ -149,6 +155,9 @@ impl Rfid {
             in_range_s: stats.in_range_s,
             fusions: stats.fusions,
             rank_counts: stats.rank_counts,
+            slots: [stats.slots_success, stats.slots_empty, stats.slots_collision],
+            pairs: [stats.pairs, stats.pairs_dropped, stats.pairs_wrong],
+            hop_breaks: stats.hop_breaks,
             ..col.run
         })
     }
@@ -214,8 +223,18 @@ impl Study for Rfid {
                 .collect::<Result<_>>()?
         };
         let r = &params.reader;
-        let mode = match r.mode {
-            ReaderModeSpec::Ideal { sigma_mps } => ReaderMode::Ideal { sigma_mps },
+        let mode = match &r.mode {
+            ReaderModeSpec::Ideal { sigma_mps } => ReaderMode::Ideal { sigma_mps: *sigma_mps },
+            ReaderModeSpec::Gen2(g) => ReaderMode::Gen2(Gen2Config {
+                link: g.link,
+                wavelengths_m: g.wavelengths_m.clone(),
+                hop_dwell_s: g.hop_dwell_s,
+                phase_sigma_rad: g.phase_sigma_rad,
+                phase_resolution_rad: g.phase_resolution_rad,
+                pair_interval_s: g.pair_interval_s,
+                q_initial: g.q_initial,
+                q_step: g.q_step,
+            }),
         };
         let layouts: Vec<Arc<Vec<[f64; 2]>>> = params.layouts.iter().map(|l| Arc::new(l.tags.clone())).collect();
         let mut cells = Vec::new();
@@ -226,7 +245,7 @@ impl Study for Rfid {
                     mount: r.mount,
                     range_max_m: r.range_max_m,
                     beam: r.beam.map(|b| Beam { boresight_rad: b.boresight_rad, half_width_rad: b.half_width_rad }),
-                    mode,
+                    mode: mode.clone(),
                     rank_threshold: Some(params.rank_threshold),
                     input_noise_in_r: r.input_noise_in_r,
                 };
@@ -283,6 +302,7 @@ impl Study for Rfid {
                 .collect();
             all.sort_by(f64::total_cmp);
             let (mut reads, mut in_range, mut fusions, mut ranks) = (0u64, 0.0, 0u64, [0u64; 4]);
+            let (mut slots, mut pairs, mut hops) = ([0u64; 3], [0u64; 3], 0u64);
             let n_tags = self.params.layouts[cell.layout].tags.len();
             for r in runs {
                 let cr = &r.cells[c];
@@ -292,6 +312,13 @@ impl Study for Rfid {
                 for (acc, n) in ranks.iter_mut().zip(&cr.rank_counts) {
                     *acc += n;
                 }
+                for (acc, n) in slots.iter_mut().zip(&cr.slots) {
+                    *acc += n;
+                }
+                for (acc, n) in pairs.iter_mut().zip(&cr.pairs) {
+                    *acc += n;
+                }
+                hops += cr.hop_breaks;
             }
             let last = |v: &[f64]| v.last().copied().unwrap_or(f64::NAN);
             // The RMSE curves every `CURVE_STEP_S` for readers of summary.json (the plots
@@ -328,6 +355,20 @@ impl Study for Rfid {
                 },
                 "reads_per_s_per_tag_in_range": num(reads as f64 / in_range),
                 "fusions": fusions,
+                // Gen2 only (zero for the idealised reader): slots of the inventory rounds,
+                // and the radial-speed pairs the unwrapping kept, dropped or got wrong.
+                "slots": {
+                    "success": slots[0],
+                    "empty": slots[1],
+                    "collision": slots[2],
+                },
+                "pairs": {
+                    "fused": pairs[0],
+                    "dropped_ambiguous": pairs[1],
+                    "wrongly_unwrapped": pairs[2],
+                    "dropped_share": num(pairs[1] as f64 / (pairs[0] + pairs[1]) as f64),
+                    "hop_breaks": hops,
+                },
                 "rank_share": {
                     "0": num(ranks[0] as f64 / fusions as f64),
                     "1": num(ranks[1] as f64 / fusions as f64),

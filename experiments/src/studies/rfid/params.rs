@@ -65,13 +65,68 @@ pub struct BeamSpec {
 }
 
 /// How the reader reads.
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum ReaderModeSpec {
     /// Thesis 7.3: every tag in range at every encoder sample, radial speed with Gaussian noise.
     Ideal {
         /// Standard deviation of a radial speed, m/s (thesis: 0.05).
         sigma_mps: f64,
     },
+    /// An EPC Gen2 reader: inventory rounds, phases, pairs unwrapped into radial speeds.
+    Gen2(Gen2Spec),
+}
+
+/// An EPC Gen2 reader as an experiment writes it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gen2Spec {
+    /// Air link (default Tari 6.25 us, BLF 640 kHz, FM0).
+    #[serde(default)]
+    pub link: locus_sensors::rfid::Gen2Link,
+    /// Wavelength of each hop channel, m (default the four ETSI channels 865.7-867.5 MHz).
+    #[serde(default = "etsi_wavelengths_m")]
+    pub wavelengths_m: Vec<f64>,
+    /// Time on a channel before hopping, s (default 4 s, ETSI listen-before-talk dwell).
+    #[serde(default = "default_dwell_s")]
+    pub hop_dwell_s: f64,
+    /// Phase noise, rad (default 0.1).
+    #[serde(default = "default_phase_sigma_rad")]
+    pub phase_sigma_rad: f64,
+    /// Phase resolution, rad (default 2 pi / 4096, Impinj's 12 bits).
+    #[serde(default = "default_resolution_rad")]
+    pub phase_resolution_rad: f64,
+    /// Shortest time between the two reads of a radial-speed pair, s (default 0.04: at
+    /// 1 m/s the antenna moves 4 cm, under lambda / 4 = 8.7 cm).
+    #[serde(default = "default_pair_interval_s")]
+    pub pair_interval_s: f64,
+    /// Initial Q_fp (default 4).
+    #[serde(default = "default_q_initial")]
+    pub q_initial: f64,
+    /// Q-algorithm step C (default 0.3).
+    #[serde(default = "default_q_step")]
+    pub q_step: f64,
+}
+
+fn etsi_wavelengths_m() -> Vec<f64> {
+    [865.7e6, 866.3e6, 866.9e6, 867.5e6].iter().map(|f| 299_792_458.0 / f).collect()
+}
+fn default_dwell_s() -> f64 {
+    4.0
+}
+fn default_phase_sigma_rad() -> f64 {
+    0.1
+}
+fn default_resolution_rad() -> f64 {
+    2.0 * std::f64::consts::PI / 4096.0
+}
+fn default_pair_interval_s() -> f64 {
+    0.04
+}
+fn default_q_initial() -> f64 {
+    4.0
+}
+fn default_q_step() -> f64 {
+    0.3
 }
 
 /// A named set of tags.
@@ -125,8 +180,28 @@ impl RfidParams {
                 ));
             }
         }
-        match r.mode {
-            ReaderModeSpec::Ideal { sigma_mps } => positive("study.reader.mode.sigma_mps", sigma_mps)?,
+        match &r.mode {
+            ReaderModeSpec::Ideal { sigma_mps } => positive("study.reader.mode.sigma_mps", *sigma_mps)?,
+            ReaderModeSpec::Gen2(g) => {
+                let f = |s: &str| format!("study.reader.mode.{s}");
+                g.link.validate().map_err(|e| InputError::field(f(&format!("link.{}", e.field)), e.message))?;
+                if g.wavelengths_m.is_empty() {
+                    return Err(InputError::field(f("wavelengths_m"), "must list at least one channel"));
+                }
+                for (k, l) in g.wavelengths_m.iter().enumerate() {
+                    positive(&f(&format!("wavelengths_m[{k}]")), *l)?;
+                }
+                positive(&f("hop_dwell_s"), g.hop_dwell_s)?;
+                positive(&f("pair_interval_s"), g.pair_interval_s)?;
+                crate::schema::non_negative(&f("phase_sigma_rad"), g.phase_sigma_rad)?;
+                crate::schema::non_negative(&f("phase_resolution_rad"), g.phase_resolution_rad)?;
+                if !(0.0..=15.0).contains(&g.q_initial) {
+                    return Err(InputError::field(f("q_initial"), format!("must be in [0, 15], got {}", g.q_initial)));
+                }
+                if !(g.q_step > 0.0 && g.q_step <= 1.0) {
+                    return Err(InputError::field(f("q_step"), format!("must be in (0, 1], got {}", g.q_step)));
+                }
+            }
         }
         if self.layouts.is_empty() {
             return Err(InputError::field("study.layouts", "must list at least one tag layout"));
