@@ -38,24 +38,30 @@ const OBS: &str = "experiments/rfid_observability.ron";
 
 #[test]
 fn a_tag_outside_the_world_is_rejected_at_its_line() {
-    let (_d, f) = variant_of(OBS, "(name: \"1_tag\", tags: [(0.0, 5.0)])", "(name: \"1_tag\", tags: [(0.0, 95.0)])");
+    let (_d, f) =
+        variant_of(OBS, "Tags(name: \"1_tag\", tags: [(0.0, 5.0)])", "Tags(name: \"1_tag\", tags: [(0.0, 95.0)])");
     assert_rejected(&f, &["bad.ron:", "study.layouts[0].tags[0]", "outside world 'rfid_open'"]);
 }
 
 #[test]
 fn a_layout_without_tags_is_rejected() {
-    let (_d, f) = variant_of(OBS, "(name: \"1_tag\", tags: [(0.0, 5.0)])", "(name: \"1_tag\", tags: [])");
+    let (_d, f) = variant_of(OBS, "Tags(name: \"1_tag\", tags: [(0.0, 5.0)])", "Tags(name: \"1_tag\", tags: [])");
     assert_rejected(&f, &["bad.ron:", "study.layouts[0].tags", "at least one tag"]);
 }
 
 #[test]
 fn a_non_positive_read_range_or_noise_is_rejected() {
-    let (_d, f) = variant_of(OBS, "reader: (mode:", "reader: (range_max_m: 0.0, mode:");
-    assert_rejected(&f, &["bad.ron:", "study.reader.range_max_m", "> 0"]);
+    let (_d, f) =
+        variant_of(OBS, "readers: [(name: \"ideal\", mode:", "readers: [(name: \"ideal\", range_max_m: 0.0, mode:");
+    assert_rejected(&f, &["bad.ron:", "study.readers[0].range_max_m", "> 0"]);
     let (_d, f) = variant_of(OBS, "Ideal(sigma_mps: 0.05)", "Ideal(sigma_mps: -0.05)");
-    assert_rejected(&f, &["bad.ron:", "study.reader.mode.sigma_mps", "> 0"]);
-    let (_d, f) = variant_of(OBS, "reader: (mode:", "reader: (beam: (half_width_rad: 0.0), mode:");
-    assert_rejected(&f, &["bad.ron:", "study.reader.beam.half_width_rad"]);
+    assert_rejected(&f, &["bad.ron:", "study.readers[0].mode.sigma_mps", "> 0"]);
+    let (_d, f) = variant_of(
+        OBS,
+        "readers: [(name: \"ideal\", mode:",
+        "readers: [(name: \"ideal\", beam: (half_width_rad: 0.0), mode:",
+    );
+    assert_rejected(&f, &["bad.ron:", "study.readers[0].beam.half_width_rad"]);
 }
 
 /// Thesis 7.3.1 (Figs. 7.5-7.7) on 40 of the 100 runs. Tolerances: a cell that "diverges"
@@ -91,4 +97,51 @@ fn observability_shows_the_thesis_tag_counts() {
     // The idealised reader reads every tag at every 10 ms encoder sample.
     let rate = f(cell(&sm, "circle", "4_tags"), &["reads_per_s_per_tag_in_range"]);
     assert!((rate - 100.0).abs() < 1e-6, "reads/s {rate}");
+}
+
+const CORRIDOR: &str = "experiments/rfid_corridor.ron";
+
+#[test]
+fn a_grid_coarser_than_the_world_is_rejected() {
+    let (_d, f) = variant_of(CORRIDOR, "spacing_m: 10.0)", "spacing_m: 20.0)");
+    assert_rejected(&f, &["bad.ron:", "study.layouts[5].spacing_m", "larger than world 'rfid_corridor'"]);
+    let (_d, f) = variant_of(CORRIDOR, "mode: Gen2()", "mode: Gen2(wavelengths_m: [0.346, 0.0])");
+    assert_rejected(&f, &["bad.ron:", "study.readers[1].mode.wavelengths_m[1]", "> 0"]);
+}
+
+/// Thesis Fig. 7.8 on 10 of the 100 runs (60 s each): with the idealised reader the median position
+/// error grows as the grid gets coarser (quick runs: 3 mm at 1 m, 27 cm at 10 m; asserted: at
+/// least 5x). A Gen2 reader shares its ~1300 reads/s among the tags in range: a tag of the
+/// 1 m grid (~80 in range) is read a few times a second, too rarely to unwrap at 1 m/s, so
+/// most of its pairs are dropped (quick: 61 %; asserted > 30 %), while on the 4 m grid none
+/// are (asserted < 5 %); per-tag read rates fall with the number of tags in range.
+#[test]
+fn corridor_error_grows_with_the_grid_and_gen2_starves_dense_grids() {
+    // 60 s of the 120 s paths keep the test short; the trends are there from the start.
+    let (_d, file) = variant_of(CORRIDOR, "duration_s: 120.0", "duration_s: 60.0");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok(&file, tmp.path(), &["--runs", "10"]);
+    let get = |reader: &str, layout: &str, path: &[&str]| {
+        let c = sm["metrics"]["cells"]
+            .as_array()
+            .expect("cells")
+            .iter()
+            .find(|c| c["reader"] == reader && c["layout"] == layout)
+            .unwrap_or_else(|| panic!("no cell {reader}/{layout}"));
+        f(c, path)
+    };
+    let p50 = |r: &str, l: &str| get(r, l, &["position_error_m", "p50"]);
+    assert!(
+        p50("ideal", "grid_10m") > 5.0 * p50("ideal", "grid_1m"),
+        "{} vs {}",
+        p50("ideal", "grid_10m"),
+        p50("ideal", "grid_1m")
+    );
+    assert!(p50("ideal", "grid_4m") < p50("ideal", "grid_8m"));
+    let dropped = |l: &str| get("gen2", l, &["pairs", "dropped_share"]);
+    assert!(dropped("grid_1m") > 0.3, "gen2 1 m grid dropped {}", dropped("grid_1m"));
+    assert!(dropped("grid_4m") < 0.05, "gen2 4 m grid dropped {}", dropped("grid_4m"));
+    let rate = |l: &str| get("gen2", l, &["reads_per_s_per_tag_in_range"]);
+    assert!(rate("grid_10m") > 10.0 * rate("grid_1m"), "{} vs {}", rate("grid_10m"), rate("grid_1m"));
+    assert!(rate("grid_10m") < 1400.0, "one tag alone is read at most ~1300/s: {}", rate("grid_10m"));
 }

@@ -18,6 +18,7 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("authority_floor.ron", include_str!("../authority_floor.ron")),
     ("authority_landmarks.ron", include_str!("../authority_landmarks.ron")),
     ("rfid_observability.ron", include_str!("../rfid_observability.ron")),
+    ("rfid_corridor.ron", include_str!("../rfid_corridor.ron")),
 ];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).

@@ -23,6 +23,7 @@ use locus_engine::{
     SimTime, Simulation, Sink, Tee,
 };
 use locus_worlds::wrap_angle;
+use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::sync::Arc;
@@ -33,8 +34,12 @@ const CURVE_STEP_S: f64 = 5.0;
 /// One (trajectory, layout) pair, ready to simulate.
 struct Cell {
     trajectory: usize,
+    reader: usize,
     layout: usize,
     robot: RobotConfig,
+    /// A random trajectory's `(waypoints, speed_mps, margin_m)`: the robot's start and drive
+    /// are drawn for every run.
+    random: Option<(usize, f64, f64)>,
 }
 
 /// The study with its cells.
@@ -106,16 +111,29 @@ impl Rfid {
         Ok(study
             .trajectory_names
             .iter()
-            .map(|t| format!("  trajectory {t}: {} tag layouts", params.layouts.len()))
+            .map(|t| {
+                format!("  trajectory {t}: {} reader(s), {} tag layouts", params.readers.len(), params.layouts.len())
+            })
             .collect())
     }
 
+    /// `[trajectory_][reader_]layout`, each prefix only when there are several.
     fn cell_name(&self, c: &Cell) -> String {
-        let l = &self.params.layouts[c.layout].name;
-        if self.trajectory_names.len() == 1 {
-            l.clone()
+        let mut name = String::new();
+        if self.trajectory_names.len() > 1 {
+            name += &format!("{}_", self.trajectory_names[c.trajectory]);
+        }
+        name += &self.group_label(c);
+        name
+    }
+
+    /// `[reader_]layout`: a cell's label within its trajectory.
+    fn group_label(&self, c: &Cell) -> String {
+        let l = self.params.layouts[c.layout].name();
+        if self.params.readers.len() > 1 {
+            format!("{}_{l}", self.params.readers[c.reader].name)
         } else {
-            format!("{}_{l}", self.trajectory_names[c.trajectory])
+            l.to_string()
         }
     }
 
@@ -123,8 +141,34 @@ impl Rfid {
         // A run ends when the path is done (or at `duration_s`): a robot at rest reads no
         // radial speed and its samples would flatten the RMSE curves.
         let cfg = SimConfig { stop_when_drives_finish: true, ..prepared.sim_config(run, threads) };
-        Simulation::new(prepared.world.clone(), vec![self.cells[c].robot.clone()], cfg)
-            .map_err(|e| prepared.engine_error(e))
+        let cell = &self.cells[c];
+        let mut robot = cell.robot.clone();
+        if let Some((n, speed_mps, margin_m)) = cell.random {
+            // One stream per run, shared by every layout: each layout drives the same path.
+            let mut rng = locus_engine::rng::stream_for(cfg.seed, cfg.run, 0, "rfid_path");
+            let b = prepared.world.map().bounds;
+            let mut point = || {
+                let x = b.min[0] + margin_m + rng.random::<f64>() * (b.max[0] - b.min[0] - 2.0 * margin_m);
+                let y = b.min[1] + margin_m + rng.random::<f64>() * (b.max[1] - b.min[1] - 2.0 * margin_m);
+                [x, y]
+            };
+            let start = point();
+            let points: Vec<[f64; 2]> = (0..n).map(|_| point()).collect();
+            let heading = (points[0][1] - start[1]).atan2(points[0][0] - start[0]);
+            let start = locus_worlds::Pose::new(start[0], start[1], heading);
+            let spec = locus_robots::drives::DriveSpec::Waypoints {
+                points,
+                max_speed_mps: speed_mps,
+                max_forward_accel_mps2: 0.5,
+                max_lateral_accel_mps2: 0.5,
+                corner_radius_m: locus_robots::drives::DriveSpec::DEFAULT_CORNER_RADIUS_M,
+            };
+            let drive = spec
+                .build(&start, &prepared.recorded)
+                .map_err(|e| Error::Run(format!("run {run}: random trajectory: {e}")))?;
+            robot = RobotConfig { start, drive, ..robot };
+        }
+        Simulation::new(prepared.world.clone(), vec![robot], cfg).map_err(|e| prepared.engine_error(e))
     }
 
     fn run_cell(
@@ -198,63 +242,75 @@ impl Study for Rfid {
         let located = |e| -> Error { prepared.loaded.locate(e).into() };
         params.validate_in(&prepared.world).map_err(located)?;
         let base = &prepared.robot_configs()[0];
-        let trajectories: Vec<(String, RobotConfig)> = if params.trajectories.is_empty() {
-            vec![("path".to_string(), base.clone())]
+        type Random = Option<(usize, f64, f64)>;
+        let trajectories: Vec<(String, RobotConfig, Random)> = if params.trajectories.is_empty() {
+            vec![("path".to_string(), base.clone(), None)]
         } else {
             params
                 .trajectories
                 .iter()
                 .enumerate()
                 .map(|(i, t)| {
-                    let drive = t.drive.build(&t.start, &prepared.recorded).map_err(|e| {
+                    let (name, start, drive) = match t {
+                        TrajectorySpec::Path { name, start, drive } => (name, start, drive),
+                        TrajectorySpec::Random { name, waypoints, speed_mps, margin_m } => {
+                            return Ok((name.clone(), base.clone(), Some((*waypoints, *speed_mps, *margin_m))));
+                        }
+                    };
+                    let (t_start, t_drive) = (start, drive);
+                    let drive = t_drive.build(t_start, &prepared.recorded).map_err(|e| {
                         located(crate::error::InputError::field(
                             format!("study.trajectories[{i}].drive"),
                             e.to_string(),
                         ))
                     })?;
-                    if !prepared.world.is_free(t.start.position(), base.body.radius_m()) {
+                    if !prepared.world.is_free(t_start.position(), base.body.radius_m()) {
                         return Err(located(crate::error::InputError::field(
                             format!("study.trajectories[{i}].start"),
-                            format!("({}, {}) m is not in free space of the world", t.start.x_m, t.start.y_m),
+                            format!("({}, {}) m is not in free space of the world", t_start.x_m, t_start.y_m),
                         )));
                     }
-                    Ok((t.name.clone(), RobotConfig { start: t.start, drive, ..base.clone() }))
+                    Ok((name.clone(), RobotConfig { start: *t_start, drive, ..base.clone() }, None))
                 })
                 .collect::<Result<_>>()?
         };
-        let r = &params.reader;
-        let mode = match &r.mode {
-            ReaderModeSpec::Ideal { sigma_mps } => ReaderMode::Ideal { sigma_mps: *sigma_mps },
-            ReaderModeSpec::Gen2(g) => ReaderMode::Gen2(Gen2Config {
-                link: g.link,
-                wavelengths_m: g.wavelengths_m.clone(),
-                hop_dwell_s: g.hop_dwell_s,
-                phase_sigma_rad: g.phase_sigma_rad,
-                phase_resolution_rad: g.phase_resolution_rad,
-                pair_interval_s: g.pair_interval_s,
-                q_initial: g.q_initial,
-                q_step: g.q_step,
-            }),
-        };
-        let layouts: Vec<Arc<Vec<[f64; 2]>>> = params.layouts.iter().map(|l| Arc::new(l.tags.clone())).collect();
+        let layouts: Vec<Arc<Vec<[f64; 2]>>> =
+            params.layouts.iter().map(|l| Arc::new(l.tags(&prepared.world))).collect();
         let mut cells = Vec::new();
-        for (ti, (_, robot)) in trajectories.iter().enumerate() {
-            for (li, tags) in layouts.iter().enumerate() {
-                let reader = ReaderConfig {
-                    tags: tags.clone(),
-                    mount: r.mount,
-                    range_max_m: r.range_max_m,
-                    beam: r.beam.map(|b| Beam { boresight_rad: b.boresight_rad, half_width_rad: b.half_width_rad }),
-                    mode: mode.clone(),
-                    rank_threshold: Some(params.rank_threshold),
-                    input_noise_in_r: r.input_noise_in_r,
+        for (ti, (_, robot, random)) in trajectories.iter().enumerate() {
+            for (ri, r) in params.readers.iter().enumerate() {
+                let mode = match &r.mode {
+                    ReaderModeSpec::Ideal { sigma_mps } => ReaderMode::Ideal { sigma_mps: *sigma_mps },
+                    ReaderModeSpec::Gen2(g) => ReaderMode::Gen2(Gen2Config {
+                        link: g.link,
+                        wavelengths_m: g.wavelengths_m.clone(),
+                        hop_dwell_s: g.hop_dwell_s,
+                        phase_sigma_rad: g.phase_sigma_rad,
+                        phase_resolution_rad: g.phase_resolution_rad,
+                        pair_interval_s: g.pair_interval_s,
+                        q_initial: g.q_initial,
+                        q_step: g.q_step,
+                    }),
                 };
-                let robot =
-                    RobotConfig { sensors: Sensors { rfid: Some(reader), ..robot.sensors.clone() }, ..robot.clone() };
-                cells.push(Cell { trajectory: ti, layout: li, robot });
+                for (li, tags) in layouts.iter().enumerate() {
+                    let reader = ReaderConfig {
+                        tags: tags.clone(),
+                        mount: r.mount,
+                        range_max_m: r.range_max_m,
+                        beam: r.beam.map(|b| Beam { boresight_rad: b.boresight_rad, half_width_rad: b.half_width_rad }),
+                        mode: mode.clone(),
+                        rank_threshold: Some(params.rank_threshold),
+                        input_noise_in_r: r.input_noise_in_r,
+                    };
+                    let robot = RobotConfig {
+                        sensors: Sensors { rfid: Some(reader), ..robot.sensors.clone() },
+                        ..robot.clone()
+                    };
+                    cells.push(Cell { trajectory: ti, reader: ri, layout: li, robot, random: *random });
+                }
             }
         }
-        let trajectory_names = trajectories.into_iter().map(|(n, _)| n).collect();
+        let trajectory_names = trajectories.into_iter().map(|(n, _, _)| n).collect();
         Ok(Self { params: params.clone(), trajectory_names, cells, plan: () })
     }
 
@@ -303,7 +359,7 @@ impl Study for Rfid {
             all.sort_by(f64::total_cmp);
             let (mut reads, mut in_range, mut fusions, mut ranks) = (0u64, 0.0, 0u64, [0u64; 4]);
             let (mut slots, mut pairs, mut hops) = ([0u64; 3], [0u64; 3], 0u64);
-            let n_tags = self.params.layouts[cell.layout].tags.len();
+            let n_tags = cell.robot.sensors.rfid.as_ref().map_or(0, |r| r.tags.len());
             for r in runs {
                 let cr = &r.cells[c];
                 reads += cr.reads.iter().sum::<u64>();
@@ -328,7 +384,8 @@ impl Study for Rfid {
             let position: Vec<f64> = rx.iter().zip(&ry).map(|(x, y)| x.hypot(*y)).collect();
             cells_json.push(json!({
                 "trajectory": self.trajectory_names[cell.trajectory],
-                "layout": self.params.layouts[cell.layout].name,
+                "reader": self.params.readers[cell.reader].name,
+                "layout": self.params.layouts[cell.layout].name(),
                 "tags": n_tags,
                 "final_rmse": {"x_m": num(last(&rx)), "y_m": num(last(&ry)), "theta_rad": num(last(&rt))},
                 "final_position_error_m": {
@@ -418,8 +475,10 @@ impl Rfid {
         let exp = &prepared.experiment.name;
         let mut plots = Vec::new();
         for (ti, tname) in self.trajectory_names.iter().enumerate() {
-            let cells: Vec<usize> = (0..self.cells.len()).filter(|&c| self.cells[c].trajectory == ti).collect();
-            let label = |c: usize| self.params.layouts[self.cells[c].layout].name.clone();
+            let mut cells: Vec<usize> = (0..self.cells.len()).filter(|&c| self.cells[c].trajectory == ti).collect();
+            // Layout-major, so each layout's readers stand side by side in the box plot.
+            cells.sort_by_key(|&c| (self.cells[c].layout, self.cells[c].reader));
+            let label = |c: usize| self.group_label(&self.cells[c]);
             for (k, (var, unit)) in [("x", "m"), ("y", "m"), ("theta", "rad")].iter().enumerate() {
                 let lp = LinePlot {
                     title: format!("{exp}, {tname}: RMSE of {var} across runs"),

@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RfidParams {
-    /// The reader every robot carries.
-    pub reader: ReaderSpec,
+    /// The readers compared (each run with every layout and trajectory).
+    pub readers: Vec<ReaderSpec>,
     /// The tag layouts compared (each run with every trajectory).
     pub layouts: Vec<LayoutSpec>,
     /// The paths driven, each replacing the first robot's start and drive (default: the
@@ -35,6 +35,8 @@ fn default_rank_threshold() -> f64 {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReaderSpec {
+    /// Name in outputs.
+    pub name: String,
     /// Where the antenna sits on the robot (default: the rear-axle mid-point, Fig. 7.1).
     #[serde(default)]
     pub mount: AntennaMount,
@@ -131,24 +133,90 @@ fn default_q_step() -> f64 {
 
 /// A named set of tags.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LayoutSpec {
-    /// Name in outputs.
-    pub name: String,
-    /// Tag positions `(x, y)`, m.
-    pub tags: Vec<[f64; 2]>,
+pub enum LayoutSpec {
+    /// Tags at listed positions.
+    Tags {
+        /// Name in outputs.
+        name: String,
+        /// Tag positions `(x, y)`, m.
+        tags: Vec<[f64; 2]>,
+    },
+    /// A square grid over the world's bounds (thesis 7.3.2): tags `spacing_m` apart, the
+    /// first half a spacing in from the lower-left corner.
+    Grid {
+        /// Name in outputs.
+        name: String,
+        /// Distance between adjacent tags, m.
+        spacing_m: f64,
+    },
 }
 
-/// A named path: where the robot starts and how it drives.
+impl LayoutSpec {
+    /// Its name.
+    pub fn name(&self) -> &str {
+        match self {
+            Self::Tags { name, .. } | Self::Grid { name, .. } => name,
+        }
+    }
+
+    /// Its tags in `world` (a grid fills the world's bounds).
+    pub fn tags(&self, world: &World) -> Vec<[f64; 2]> {
+        match self {
+            Self::Tags { tags, .. } => tags.clone(),
+            Self::Grid { spacing_m, .. } => {
+                let b = world.map().bounds;
+                let count = |lo: f64, hi: f64| ((hi - lo) / spacing_m).floor().max(1.0) as usize;
+                let (nx, ny) = (count(b.min[0], b.max[0]), count(b.min[1], b.max[1]));
+                // Centred in the bounds, so a corridor's tags sit symmetrically between its walls.
+                let x0 = 0.5 * (b.min[0] + b.max[0]) - 0.5 * (nx as f64 - 1.0) * spacing_m;
+                let y0 = 0.5 * (b.min[1] + b.max[1]) - 0.5 * (ny as f64 - 1.0) * spacing_m;
+                let mut tags = Vec::with_capacity(nx * ny);
+                for j in 0..ny {
+                    for i in 0..nx {
+                        tags.push([x0 + i as f64 * spacing_m, y0 + j as f64 * spacing_m]);
+                    }
+                }
+                tags
+            }
+        }
+    }
+}
+
+/// A named path.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrajectorySpec {
-    /// Name in outputs.
-    pub name: String,
-    /// True initial pose.
-    pub start: Pose,
-    /// How it moves.
-    pub drive: DriveSpec,
+pub enum TrajectorySpec {
+    /// A given start and drive.
+    Path {
+        /// Name in outputs.
+        name: String,
+        /// True initial pose.
+        start: Pose,
+        /// How it moves.
+        drive: DriveSpec,
+    },
+    /// A new random path in every Monte Carlo run (thesis 7.3.2's random trajectories): a
+    /// random start and `waypoints` random points at least `margin_m` inside the world's
+    /// bounds, driven by a `Waypoints` drive at `speed_mps` (a convex world such as
+    /// `rfid_corridor` keeps every leg free).
+    Random {
+        /// Name in outputs.
+        name: String,
+        /// Points after the start.
+        waypoints: usize,
+        /// Peak speed, m/s.
+        speed_mps: f64,
+        /// Distance kept from the world's bounds, m.
+        margin_m: f64,
+    },
+}
+
+impl TrajectorySpec {
+    /// Its name.
+    pub fn name(&self) -> &str {
+        match self {
+            Self::Path { name, .. } | Self::Random { name, .. } => name,
+        }
+    }
 }
 
 impl RfidParams {
@@ -164,42 +232,54 @@ impl RfidParams {
                 format!("must be in (0, 1), got {}", self.rank_threshold),
             ));
         }
-        let r = &self.reader;
-        r.mount.validate().map_err(|e| InputError::field(format!("study.reader.mount.{}", e.field), e.message))?;
-        if let Some(range) = r.range_max_m {
-            positive("study.reader.range_max_m", range)?;
+        if self.readers.is_empty() {
+            return Err(InputError::field("study.readers", "must list at least one reader"));
         }
-        if let Some(b) = r.beam {
-            if !b.boresight_rad.is_finite() {
-                return Err(InputError::field("study.reader.beam.boresight_rad", "must be finite"));
+        for (k, r) in self.readers.iter().enumerate() {
+            let p = format!("study.readers[{k}]");
+            check_file_name(&format!("{p}.name"), &r.name)?;
+            if self.readers[..k].iter().any(|o| o.name == r.name) {
+                return Err(InputError::field(format!("{p}.name"), format!("reader name {:?} is used twice", r.name)));
             }
-            if !(b.half_width_rad > 0.0 && b.half_width_rad <= std::f64::consts::PI) {
-                return Err(InputError::field(
-                    "study.reader.beam.half_width_rad",
-                    format!("must be in (0, pi], got {}", b.half_width_rad),
-                ));
+            r.mount.validate().map_err(|e| InputError::field(format!("{p}.mount.{}", e.field), e.message))?;
+            if let Some(range) = r.range_max_m {
+                positive(&format!("{p}.range_max_m"), range)?;
             }
-        }
-        match &r.mode {
-            ReaderModeSpec::Ideal { sigma_mps } => positive("study.reader.mode.sigma_mps", *sigma_mps)?,
-            ReaderModeSpec::Gen2(g) => {
-                let f = |s: &str| format!("study.reader.mode.{s}");
-                g.link.validate().map_err(|e| InputError::field(f(&format!("link.{}", e.field)), e.message))?;
-                if g.wavelengths_m.is_empty() {
-                    return Err(InputError::field(f("wavelengths_m"), "must list at least one channel"));
+            if let Some(b) = r.beam {
+                if !b.boresight_rad.is_finite() {
+                    return Err(InputError::field(format!("{p}.beam.boresight_rad"), "must be finite"));
                 }
-                for (k, l) in g.wavelengths_m.iter().enumerate() {
-                    positive(&f(&format!("wavelengths_m[{k}]")), *l)?;
+                if !(b.half_width_rad > 0.0 && b.half_width_rad <= std::f64::consts::PI) {
+                    return Err(InputError::field(
+                        format!("{p}.beam.half_width_rad"),
+                        format!("must be in (0, pi], got {}", b.half_width_rad),
+                    ));
                 }
-                positive(&f("hop_dwell_s"), g.hop_dwell_s)?;
-                positive(&f("pair_interval_s"), g.pair_interval_s)?;
-                crate::schema::non_negative(&f("phase_sigma_rad"), g.phase_sigma_rad)?;
-                crate::schema::non_negative(&f("phase_resolution_rad"), g.phase_resolution_rad)?;
-                if !(0.0..=15.0).contains(&g.q_initial) {
-                    return Err(InputError::field(f("q_initial"), format!("must be in [0, 15], got {}", g.q_initial)));
-                }
-                if !(g.q_step > 0.0 && g.q_step <= 1.0) {
-                    return Err(InputError::field(f("q_step"), format!("must be in (0, 1], got {}", g.q_step)));
+            }
+            match &r.mode {
+                ReaderModeSpec::Ideal { sigma_mps } => positive(&format!("{p}.mode.sigma_mps"), *sigma_mps)?,
+                ReaderModeSpec::Gen2(g) => {
+                    let f = |s: &str| format!("{p}.mode.{s}");
+                    g.link.validate().map_err(|e| InputError::field(f(&format!("link.{}", e.field)), e.message))?;
+                    if g.wavelengths_m.is_empty() {
+                        return Err(InputError::field(f("wavelengths_m"), "must list at least one channel"));
+                    }
+                    for (k, l) in g.wavelengths_m.iter().enumerate() {
+                        positive(&f(&format!("wavelengths_m[{k}]")), *l)?;
+                    }
+                    positive(&f("hop_dwell_s"), g.hop_dwell_s)?;
+                    positive(&f("pair_interval_s"), g.pair_interval_s)?;
+                    crate::schema::non_negative(&f("phase_sigma_rad"), g.phase_sigma_rad)?;
+                    crate::schema::non_negative(&f("phase_resolution_rad"), g.phase_resolution_rad)?;
+                    if !(0.0..=15.0).contains(&g.q_initial) {
+                        return Err(InputError::field(
+                            f("q_initial"),
+                            format!("must be in [0, 15], got {}", g.q_initial),
+                        ));
+                    }
+                    if !(g.q_step > 0.0 && g.q_step <= 1.0) {
+                        return Err(InputError::field(f("q_step"), format!("must be in (0, 1], got {}", g.q_step)));
+                    }
                 }
             }
         }
@@ -208,41 +288,77 @@ impl RfidParams {
         }
         for (i, l) in self.layouts.iter().enumerate() {
             let f = |s: &str| format!("study.layouts[{i}].{s}");
-            check_file_name(&f("name"), &l.name)?;
-            if self.layouts[..i].iter().any(|o| o.name == l.name) {
-                return Err(InputError::field(f("name"), format!("layout name {:?} is used twice", l.name)));
+            check_file_name(&f("name"), l.name())?;
+            if self.layouts[..i].iter().any(|o| o.name() == l.name()) {
+                return Err(InputError::field(f("name"), format!("layout name {:?} is used twice", l.name())));
             }
-            if l.tags.is_empty() {
-                return Err(InputError::field(f("tags"), "must list at least one tag"));
-            }
-            for (k, t) in l.tags.iter().enumerate() {
-                if !(t[0].is_finite() && t[1].is_finite()) {
-                    return Err(InputError::field(f(&format!("tags[{k}]")), "must be finite"));
+            match l {
+                LayoutSpec::Tags { tags, .. } => {
+                    if tags.is_empty() {
+                        return Err(InputError::field(f("tags"), "must list at least one tag"));
+                    }
+                    for (k, t) in tags.iter().enumerate() {
+                        if !(t[0].is_finite() && t[1].is_finite()) {
+                            return Err(InputError::field(f(&format!("tags[{k}]")), "must be finite"));
+                        }
+                    }
                 }
+                LayoutSpec::Grid { spacing_m, .. } => positive(&f("spacing_m"), *spacing_m)?,
             }
         }
         for (i, t) in self.trajectories.iter().enumerate() {
             let f = |s: &str| format!("study.trajectories[{i}].{s}");
-            check_file_name(&f("name"), &t.name)?;
-            if self.trajectories[..i].iter().any(|o| o.name == t.name) {
-                return Err(InputError::field(f("name"), format!("trajectory name {:?} is used twice", t.name)));
+            check_file_name(&f("name"), t.name())?;
+            if self.trajectories[..i].iter().any(|o| o.name() == t.name()) {
+                return Err(InputError::field(f("name"), format!("trajectory name {:?} is used twice", t.name())));
             }
-            if !t.start.is_finite() {
-                return Err(InputError::field(f("start"), "must be finite"));
+            match t {
+                TrajectorySpec::Path { start, drive, .. } => {
+                    if !start.is_finite() {
+                        return Err(InputError::field(f("start"), "must be finite"));
+                    }
+                    if drive.starts_on_path() {
+                        return Err(InputError::field(f("drive"), "a Replay drive has no start of its own to replace"));
+                    }
+                    drive.validate().map_err(|e| InputError::field(f("drive"), e.to_string()))?;
+                }
+                TrajectorySpec::Random { waypoints, speed_mps, margin_m, .. } => {
+                    if *waypoints == 0 {
+                        return Err(InputError::field(f("waypoints"), "must be at least 1"));
+                    }
+                    positive(&f("speed_mps"), *speed_mps)?;
+                    crate::schema::non_negative(&f("margin_m"), *margin_m)?;
+                }
             }
-            if t.drive.starts_on_path() {
-                return Err(InputError::field(f("drive"), "a Replay drive has no start of its own to replace"));
-            }
-            t.drive.validate().map_err(|e| InputError::field(f("drive"), e.to_string()))?;
         }
         Ok(())
     }
 
-    /// Checks what needs the world: every tag inside its bounds.
+    /// Checks what needs the world: every tag inside its bounds, a grid no coarser than the
+    /// world, random paths with room inside their margin.
     pub(crate) fn validate_in(&self, world: &World) -> Result<(), InputError> {
         let b = world.map().bounds;
+        let (w, h) = (b.max[0] - b.min[0], b.max[1] - b.min[1]);
+        for (i, t) in self.trajectories.iter().enumerate() {
+            if let TrajectorySpec::Random { margin_m, .. } = t
+                && (2.0 * margin_m >= w || 2.0 * margin_m >= h)
+            {
+                return Err(InputError::field(
+                    format!("study.trajectories[{i}].margin_m"),
+                    format!("{margin_m} m leaves no room in world '{}' ({w} x {h} m)", world.name()),
+                ));
+            }
+        }
         for (i, l) in self.layouts.iter().enumerate() {
-            for (k, t) in l.tags.iter().enumerate() {
+            if let LayoutSpec::Grid { spacing_m, .. } = l
+                && (*spacing_m > w || *spacing_m > h)
+            {
+                return Err(InputError::field(
+                    format!("study.layouts[{i}].spacing_m"),
+                    format!("{spacing_m} m is larger than world '{}' ({w} x {h} m)", world.name()),
+                ));
+            }
+            for (k, t) in l.tags(world).iter().enumerate() {
                 if t[0] < b.min[0] || t[0] > b.max[0] || t[1] < b.min[1] || t[1] > b.max[1] {
                     return Err(InputError::field(
                         format!("study.layouts[{i}].tags[{k}]"),
