@@ -145,3 +145,25 @@ fn corridor_error_grows_with_the_grid_and_gen2_starves_dense_grids() {
     assert!(rate("grid_10m") > 10.0 * rate("grid_1m"), "{} vs {}", rate("grid_10m"), rate("grid_1m"));
     assert!(rate("grid_10m") < 1400.0, "one tag alone is read at most ~1300/s: {}", rate("grid_10m"));
 }
+
+/// Thesis Table 7.1 as maps: with omega = 0 every rank-deficient point of the two-tag map
+/// lies on a heading line through a tag (y = x tan(theta) +- l), and there are some (the
+/// grid step is 0.25 m, the threshold 1e-4: 46 points); a third tag leaves none but the
+/// tags' own points. Fig. 7.4:
+/// the densest cells of the posterior lie on the ambiguity circles (within the 0.2 m grid).
+#[test]
+fn maps_show_table_7_1_and_the_fig_7_4_circles() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/rfid_maps.ron", tmp.path(), &[]);
+    let map = |name: &str| {
+        sm["metrics"]["rank_maps"].as_array().expect("maps").iter().find(|m| m["name"] == name).cloned().expect("map")
+    };
+    let two = map("two_tags_straight");
+    assert!(f(&two, &["rank_deficient_points"]) >= 10.0, "{two}");
+    assert_eq!(f(&two, &["deficient_on_tag_heading_lines_share"]), 1.0, "{two}");
+    // Only the three grid points exactly at a tag (direction undefined, rank 0) remain.
+    assert!(f(&map("three_tags_straight"), &["rank_deficient_points"]) <= 3.0);
+    let d = f(&sm["metrics"]["posterior"], &["top20_max_distance_to_circle_m"]);
+    assert!(d < 0.2, "densest cells {d} m from the nearest ambiguity circle");
+    assert!(tmp.path().join("plots/posterior_fig_7_4.svg").exists());
+}

@@ -19,6 +19,7 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("authority_landmarks.ron", include_str!("../authority_landmarks.ron")),
     ("rfid_observability.ron", include_str!("../rfid_observability.ron")),
     ("rfid_corridor.ron", include_str!("../rfid_corridor.ron")),
+    ("rfid_maps.ron", include_str!("../rfid_maps.ron")),
 ];
 
 /// The source of a shipped experiment by name (`quickstart` or `quickstart.ron`).

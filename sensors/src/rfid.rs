@@ -191,9 +191,10 @@ pub fn first_lie_derivatives(model: &RadialSpeed, state: &Vector3<f64>) -> Vec<f
         .collect()
 }
 
-/// The singular values of `O`, largest first.
+/// The singular values of `O`, largest first; none when `O` is empty or not finite (the
+/// antenna exactly at a tag, where the direction is undefined; an SVD of NaN never ends).
 pub fn singular_values(o: &DMatrix<f64>) -> Vec<f64> {
-    if o.nrows() == 0 {
+    if o.nrows() == 0 || o.iter().any(|v| !v.is_finite()) {
         return Vec::new();
     }
     let mut s: Vec<f64> = o.clone().svd(false, false).singular_values.iter().copied().collect();
@@ -207,7 +208,7 @@ pub fn singular_values(o: &DMatrix<f64>) -> Vec<f64> {
 pub const ABSOLUTE_SINGULAR_FLOOR: f64 = 1e-12;
 
 /// The rank of `O`: the number of singular values above `relative_threshold` times the
-/// largest and above [`ABSOLUTE_SINGULAR_FLOOR`] (0 for an empty matrix). The state is
+/// largest and above [`ABSOLUTE_SINGULAR_FLOOR`] (0 for an empty or non-finite matrix). The state is
 /// locally (weakly) observable when it is 3; the test is sufficient, not necessary (a
 /// direction seen only at higher order, as the heading towards a tag, does not count).
 pub fn observability_rank(o: &DMatrix<f64>, relative_threshold: f64) -> usize {

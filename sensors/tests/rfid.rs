@@ -98,6 +98,8 @@ fn table_7_1_singular_sets() {
     }
     // The line through both tags (x = 0, heading along it): nothing at all is observable.
     assert_eq!(rank(&two_tags(1.0, 0.0), 0.0, 12.0, -PI / 2.0), 0);
+    // At a tag the direction is undefined: rank 0, not a hang in the SVD.
+    assert_eq!(rank(&two_tags(1.0, 0.3), 0.0, 5.0, 0.5), 0);
     // Standing still, every row vanishes (the thesis assumes v != 0).
     assert_eq!(rank(&two_tags(0.0, 0.3), 2.0, 1.0, 0.5), 0);
 }

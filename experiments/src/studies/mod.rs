@@ -30,6 +30,7 @@ use consistency::{Consistency, ConsistencyParams};
 use locus_engine::Sink;
 use locus_sensors::reference::{Section, Shape, Variant};
 use placement::{Placement, PlacementParams};
+use rfid::maps::{RfidMaps, RfidMapsParams};
 use rfid::{Rfid, RfidParams};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -55,6 +56,9 @@ pub enum StudySpec {
     /// RFID phase tracking (thesis ch. 7): encoders fused with the radial speeds of passive
     /// UHF tags, per tag layout and path; observability along the path.
     Rfid(RfidParams),
+    /// Thesis 7.2's observability drawn as maps: ranks of (7.11) over a grid, the posterior
+    /// of one pair of radial speeds (Fig. 7.4) with its ambiguity circles. Computed, one run.
+    RfidMaps(RfidMapsParams),
 }
 
 impl StudySpec {
@@ -99,6 +103,7 @@ impl StudySpec {
             StudySpec::Placement(_) => "placement",
             StudySpec::Authority(_) => "authority",
             StudySpec::Rfid(_) => "rfid",
+            StudySpec::RfidMaps(_) => "rfid_maps",
         }
     }
 
@@ -107,14 +112,14 @@ impl StudySpec {
     pub fn compares_estimates_at_log_samples(&self) -> bool {
         match self {
             StudySpec::Consistency(_) | StudySpec::Tracking(_) | StudySpec::Rfid(_) => true,
-            // These studies lay out their own runs and score them themselves.
-            StudySpec::Placement(_) | StudySpec::Authority(_) => false,
+            // These studies lay out their own runs and score them themselves (the maps have none).
+            StudySpec::Placement(_) | StudySpec::Authority(_) | StudySpec::RfidMaps(_) => false,
         }
     }
 
     /// True when the experiment may list no robot (the study brings its own platform).
     pub fn allows_no_robots(&self) -> bool {
-        matches!(self, StudySpec::Placement(_) | StudySpec::Authority(_))
+        matches!(self, StudySpec::Placement(_) | StudySpec::Authority(_) | StudySpec::RfidMaps(_))
     }
 
     /// The radius `lambda` of the guarantee `Pr[||e|| < lambda]` the study scores; a
@@ -129,6 +134,8 @@ impl StudySpec {
             // probability of staying within the goal radius.
             StudySpec::Authority(p) => p.goal_radius_m,
             StudySpec::Rfid(p) => p.divergence_m,
+            // Nothing is simulated; the reader's noise is the natural scale of its posterior.
+            StudySpec::RfidMaps(p) => p.posterior.as_ref().map_or(1.0, |p| p.sigma_mps),
         }
     }
 
@@ -140,6 +147,7 @@ impl StudySpec {
             StudySpec::Placement(p) => p.validate(experiment),
             StudySpec::Authority(p) => p.validate(experiment),
             StudySpec::Rfid(p) => p.validate(experiment),
+            StudySpec::RfidMaps(p) => p.validate(experiment),
         }
     }
 
@@ -154,6 +162,9 @@ impl StudySpec {
             StudySpec::Placement(_) => Ok(Vec::new()),
             StudySpec::Authority(p) => AuthorityStudy::check(prepared, p),
             StudySpec::Rfid(p) => Rfid::check(prepared, p),
+            StudySpec::RfidMaps(p) => {
+                Ok(vec![format!("  {} rank map(s), posterior: {}", p.rank_maps.len(), p.posterior.is_some())])
+            }
         }
     }
 
@@ -165,6 +176,7 @@ impl StudySpec {
             StudySpec::Placement(p) => task.with::<Placement>(prepared, p),
             StudySpec::Authority(p) => task.with::<AuthorityStudy>(prepared, p),
             StudySpec::Rfid(p) => task.with::<Rfid>(prepared, p),
+            StudySpec::RfidMaps(p) => task.with::<RfidMaps>(prepared, p),
         }
     }
 }

@@ -9,6 +9,7 @@
 //! error (Fig. 7.8's box plots), how many runs diverged, the read rate per tag in range, and
 //! the rank of the observability matrix (7.11) of the true state along the driven path.
 
+pub mod maps;
 pub mod params;
 
 pub use params::{BeamSpec, Gen2Spec, LayoutSpec, ReaderModeSpec, ReaderSpec, RfidParams, TrajectorySpec};
@@ -153,7 +154,20 @@ impl Rfid {
                 [x, y]
             };
             let start = point();
-            let points: Vec<[f64; 2]> = (0..n).map(|_| point()).collect();
+            let mut points: Vec<[f64; 2]> = Vec::with_capacity(n);
+            let mut last = (start, None::<f64>);
+            while points.len() < n {
+                let p = point();
+                let heading = (p[1] - last.0[1]).atan2(p[0] - last.0[0]);
+                // A waypoint path cannot reverse in place (no corner arc fits), and legs
+                // shorter than a metre leave no room for a corner: draw again.
+                let sharp = last.1.is_some_and(|h| wrap_angle(heading - h).abs() > 2.8);
+                if sharp || (p[0] - last.0[0]).hypot(p[1] - last.0[1]) < 1.0 {
+                    continue;
+                }
+                last = (p, Some(heading));
+                points.push(p);
+            }
             let heading = (points[0][1] - start[1]).atan2(points[0][0] - start[0]);
             let start = locus_worlds::Pose::new(start[0], start[1], heading);
             let spec = locus_robots::drives::DriveSpec::Waypoints {
