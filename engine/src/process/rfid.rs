@@ -603,3 +603,55 @@ impl Process for RfidProcess {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reader(range_max_m: Option<f64>, beam: Option<Beam>) -> ReaderConfig {
+        ReaderConfig {
+            tags: Arc::new(vec![]),
+            mount: AntennaMount::default(),
+            range_max_m,
+            beam,
+            mode: ReaderMode::Ideal { sigma_mps: 0.05 },
+            rank_threshold: None,
+            input_noise_in_r: false,
+        }
+    }
+
+    #[test]
+    fn range_and_beam_decide_what_is_read() {
+        let r = reader(Some(5.0), None);
+        assert!(r.reads([0.0, 0.0], 0.0, [4.9, 0.0]));
+        assert!(!r.reads([0.0, 0.0], 0.0, [5.1, 0.0]));
+        // A 60 degree beam looking forward: a tag 20 degrees off is read, one behind is not.
+        let b = reader(None, Some(Beam { boresight_rad: 0.0, half_width_rad: std::f64::consts::FRAC_PI_6 }));
+        let at = |deg: f64| [10.0 * deg.to_radians().cos(), 10.0 * deg.to_radians().sin()];
+        assert!(b.reads([0.0, 0.0], 0.0, at(20.0)));
+        assert!(!b.reads([0.0, 0.0], 0.0, at(40.0)));
+        assert!(!b.reads([0.0, 0.0], 0.0, at(180.0)));
+        // The beam turns with the robot.
+        assert!(b.reads([0.0, 0.0], std::f64::consts::PI, at(180.0)));
+        assert!(reader(Some(0.0), None).validate().is_err());
+    }
+
+    #[test]
+    fn unicycle_velocity_covariance_follows_the_wheels() {
+        let body = Body::Unicycle(locus_robots::kinematics::Unicycle {
+            wheel_radius_left_m: 0.1,
+            wheel_radius_right_m: 0.1,
+            track_width_m: 0.5,
+            k_left_sqrt_m: 0.01,
+            k_right_sqrt_m: 0.01,
+            encoder_ticks_per_rev: None,
+        });
+        let input = OdometryInput::Wheels { left_m: 0.01, right_m: 0.01 };
+        let c = velocity_covariance(&body, &input, 0.01);
+        // Var(L) = Var(R) = k^2 |d| = 1e-6 m^2; v = (L + R) / (2 dt): 0.5 * 1e-6 / 1e-4.
+        assert!((c[(0, 0)] - 0.5e-6 / 1e-4).abs() < 1e-12, "{c}");
+        assert!(c[(0, 1)].abs() < 1e-15);
+        let (v, w) = velocities(&body, &input, 0.01);
+        assert!((v - 1.0).abs() < 1e-12 && w.abs() < 1e-12);
+    }
+}
