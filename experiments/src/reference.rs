@@ -269,7 +269,7 @@ pub fn markdown_document() -> String {
          extensions: an optional value is written bare (`radio: (...)`, not `Some((...))`), and a variant \
          carrying a struct is written with the struct's fields inside its parentheses \
          (`body: Unicycle(track_width_m: 0.4, ...)`). The shipped `experiments/*.ron` are commented examples.\n\n\
-         - **type**: `number`, `integer`, `string`, `bool`, `[x, y]` (two numbers), `[T, ...]` (a list of T), \
+         - **type**: `number`, `integer`, `string`, `bool`, `(x, y)` (two numbers), `[T, ...]` (a list of T), \
          `A \\| B` (one of these words), or a section (linked).\n\
          - **unit**: SI unless named otherwise; none for pure numbers, counts and names.\n\
          - **default**: `required` fields must be written; a value such as `0.01` is what omitting the field \

@@ -137,7 +137,8 @@ impl WorldSource {
             Variant::value(
                 "Builtin",
                 "string",
-                "A built-in world by name: uwb_arena, uwb_hall, corridor, floor, rfid_corridor, walker_lab (worlds/maps/).",
+                "A built-in world by name: uwb_arena, uwb_hall, corridor, floor, rfid_corridor, rfid_open, walker_lab \
+                 (worlds/maps/).",
             ),
             Variant::value("File", "string", "A RON map file, relative to the experiment file."),
             Variant::value(

@@ -33,7 +33,7 @@ pub enum Shape {
 pub struct Field {
     /// The name serde accepts.
     pub name: &'static str,
-    /// The type as a user writes it: `number`, `integer`, `string`, `bool`, `[x, y]` (two
+    /// The type as a user writes it: `number`, `integer`, `string`, `bool`, `(x, y)` (two
     /// numbers), `[T, ...]` (a list of T), `A | B` (one of these words), or the name of the
     /// section that documents the value (`pose`, `radio.access`).
     pub ty: &'static str,

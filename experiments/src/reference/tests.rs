@@ -7,6 +7,9 @@ use super::*;
 use crate::schema::ron_options;
 use crate::studies::authority::{AuthorityParams, LandmarkSet, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
 use crate::studies::placement::PathSet;
+use crate::studies::rfid::params::{
+    BeamSpec, Gen2Spec, LayoutSpec, ReaderModeSpec, ReaderSpec, RfidParams, TrajectorySpec,
+};
 use crate::studies::tracking::{PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 use crate::studies::{consistency::ConsistencyParams, placement::PlacementParams};
 use locus_robots::authority::{Approach, Guard, PathFollower, Policy, UserModel};
@@ -23,7 +26,7 @@ fn traced() -> Registry {
     // One pass over `Experiment` reaches every type but explores only the first variant of a
     // nested enum; tracing each enum on its own explores all of them. A new enum anywhere in
     // the schema makes `registry()` fail naming it: add it here.
-    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 17] = [
+    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 21] = [
         |t| t.trace_simple_type::<Experiment>().map(drop),
         |t| t.trace_simple_type::<WorldSource>().map(drop),
         |t| t.trace_simple_type::<Body>().map(drop),
@@ -41,6 +44,10 @@ fn traced() -> Registry {
         |t| t.trace_simple_type::<Approach>().map(drop),
         |t| t.trace_simple_type::<Policy>().map(drop),
         |t| t.trace_simple_type::<UserModel>().map(drop),
+        |t| t.trace_simple_type::<LayoutSpec>().map(drop),
+        |t| t.trace_simple_type::<ReaderModeSpec>().map(drop),
+        |t| t.trace_simple_type::<TrajectorySpec>().map(drop),
+        |t| t.trace_simple_type::<locus_sensors::rfid::TagEncoding>().map(drop),
     ];
     for trace in traces {
         trace(&mut tracer).expect("serde traces the schema");
@@ -139,7 +146,7 @@ impl Walk<'_> {
                 Some(element) => return self.ty(element, inner, at),
                 None => "[T, ...]",
             },
-            Format::TupleArray { content, size: 2 } if **content == Format::F64 => "[x, y]",
+            Format::TupleArray { content, size: 2 } if **content == Format::F64 => "(x, y)",
             Format::F64 | Format::F32 => "number",
             Format::U8 | Format::U16 | Format::U32 | Format::U64 | Format::I32 | Format::I64 => "integer",
             Format::Str => "string",
@@ -246,6 +253,19 @@ fn parser(section: &str) -> Option<Parser> {
         "study.authority.policy.kind" => parse::<Policy>,
         "study.authority.user" => parse::<UserEntry>,
         "study.authority.user.model" => parse::<UserModel>,
+        "study.rfid" => parse::<RfidParams>,
+        "study.rfid.reader" => parse::<ReaderSpec>,
+        "sensor.rfid_mount" => parse::<locus_sensors::rfid::AntennaMount>,
+        "study.rfid.beam" => parse::<BeamSpec>,
+        "study.rfid.reader.mode" => parse::<ReaderModeSpec>,
+        "study.rfid.gen2" => parse::<Gen2Spec>,
+        "sensor.gen2_link" => parse::<locus_sensors::rfid::Gen2Link>,
+        "study.rfid.layout" => parse::<LayoutSpec>,
+        "study.rfid.trajectory" => parse::<TrajectorySpec>,
+        "study.rfid_maps" => parse::<crate::studies::rfid::maps::RfidMapsParams>,
+        "study.rfid_maps.rank_map" => parse::<crate::studies::rfid::maps::RankMapSpec>,
+        "study.rfid_maps.posterior" => parse::<crate::studies::rfid::maps::PosteriorSpec>,
+        "study.rfid_maps.grid" => parse::<crate::studies::rfid::maps::GridSpec>,
         "sensor.aruco" => parse::<ArucoCamera>,
         "sensor.rgbd" => parse::<RgbdCamera>,
         "sensor.sda" => parse::<Sda>,
@@ -262,7 +282,8 @@ fn sample(ty: &str) -> String {
         "integer" => "1".into(),
         "string" => "\"x\"".into(),
         "bool" => "false".into(),
-        "[x, y]" => "[0.0, 0.0]".into(),
+        // A pair: RON writes arrays of fixed size as tuples. Increasing, so ranges parse too.
+        "(x, y)" => "(0.0, 1.0)".into(),
         _ if ty.starts_with('[') => "[]".into(),
         _ if ty.contains(" | ") => ty.split(" | ").next().unwrap_or_default().into(),
         _ => {

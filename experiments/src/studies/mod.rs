@@ -80,6 +80,8 @@ impl StudySpec {
                 "study.authority",
                 "Authority sharing between a walker and its user (thesis ch. 5).",
             ),
+            Variant::section("Rfid", "study.rfid", "Tracking from passive UHF RFID phase (thesis ch. 7)."),
+            Variant::section("RfidMaps", "study.rfid_maps", "RFID observability maps and the Fig. 7.4 posterior."),
         ]),
     };
 
@@ -91,6 +93,8 @@ impl StudySpec {
             tracking::params::REFERENCE,
             placement::params::REFERENCE,
             authority::params::REFERENCE,
+            rfid::params::REFERENCE,
+            rfid::maps::REFERENCE,
         ];
         std::iter::once(Self::REFERENCE).chain(studies.into_iter().flatten().copied()).collect()
     }

@@ -582,7 +582,7 @@ impl DriveSpec {
                 &[
                     Field::required(
                         "points",
-                        "[[x, y], ...]",
+                        "[(x, y), ...]",
                         "m",
                         "Waypoints after the start position (at least one).",
                     ),

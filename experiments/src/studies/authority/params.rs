@@ -328,7 +328,7 @@ impl PathSpec {
         about: "The desired path: a polyline from `start` smoothed with circular corners.",
         shape: Shape::Fields(&[
             Field::required("start", "pose", "", "Start pose (the walker starts here, at this heading)."),
-            Field::required("points", "[[x, y], ...]", "m", "The points after the start (at least one)."),
+            Field::required("points", "[(x, y), ...]", "m", "The points after the start (at least one)."),
             Field::with_default("corner_radius_m", "number", "m", "1.0", "Radius of the corner arcs (> 0)."),
         ]),
     };
@@ -352,7 +352,7 @@ impl LandmarkSpec {
         name: "study.authority.landmarks.at",
         about: "Where a deployment's landmarks are: `at:` of a landmark set.",
         shape: Shape::Variants(&[
-            Variant { name: "Points", payload: Payload::Value("[[x, y], ...]"), about: "Listed positions, m." },
+            Variant { name: "Points", payload: Payload::Value("[(x, y), ...]"), about: "Listed positions, m." },
             Variant::fields(
                 "AlongPath",
                 &[Field::required("spacing_m", "number", "m", "Spacing along the path (> 0).")],

@@ -108,7 +108,7 @@ impl PlacementParams {
             ),
             Field::with_default(
                 "no_landmark_zones",
-                "[[[x, y], ...], ...]",
+                "[[(x, y), ...], ...]",
                 "m",
                 "[]",
                 "Polygons (at least 3 points each) where no landmark may be placed.",

@@ -17,6 +17,7 @@ use crate::schema::{Experiment, check_file_name, positive};
 use crate::setup::Prepared;
 use locus_engine::Sink;
 use locus_sensors::MeasurementModel;
+use locus_sensors::reference::{Field, Section, Shape};
 use locus_sensors::rfid::{AntennaMount, RadialSpeed, observability_matrix, observability_rank};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -409,4 +410,72 @@ impl Study for RfidMaps {
         runs_csv.row(&["0"]);
         Ok(Report { metrics, runs_csv, plots, files: vec![("maps.csv".into(), csv.as_str().as_bytes().to_vec())] })
     }
+}
+
+/// The maps study's sections of the experiment reference.
+pub const REFERENCE: &[Section] =
+    &[RfidMapsParams::REFERENCE, RankMapSpec::REFERENCE, PosteriorSpec::REFERENCE, GridSpec::REFERENCE];
+
+impl RfidMapsParams {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid_maps",
+        about: "RFID observability maps (thesis 7.2): rank maps of (7.11) and the Fig. 7.4 posterior, computed in \
+                one run. `RfidMaps(...)`.",
+        shape: Shape::Fields(&[
+            Field::with_default("rank_maps", "[study.rfid_maps.rank_map, ...]", "", "[]", "Rank maps to draw."),
+            Field::optional("posterior", "study.rfid_maps.posterior", "", "none", "The posterior of Fig. 7.4."),
+        ]),
+    };
+}
+
+impl RankMapSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid_maps.rank_map",
+        about: "One rank map: the rank of O (7.11) over a grid for a heading, turn rate and tag layout.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs."),
+            Field::required("tags", "[(x, y), ...]", "m", "Tag positions."),
+            Field::required("theta_rad", "number", "rad", "Heading of the robot everywhere on the map."),
+            Field::required("omega_radps", "number", "rad/s", "Its turn rate."),
+            Field::with_default("v_mps", "number", "m/s", "1.0", "Its forward speed."),
+            Field::required(
+                "rank_threshold",
+                "number",
+                "",
+                "Singular values below this fraction of the largest count as zero, in (0, 1).",
+            ),
+            Field::required("grid", "study.rfid_maps.grid", "", "The grid."),
+        ]),
+    };
+}
+
+impl PosteriorSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid_maps.posterior",
+        about: "The joint posterior of one pair of radial speeds (Fig. 7.4), tags at (0, -l) and (0, l).",
+        shape: Shape::Fields(&[
+            Field::required("half_spacing_m", "number", "m", "l: half the distance between the tags."),
+            Field::required("h_mps", "(x, y)", "m/s", "The measured radial speeds of the two tags."),
+            Field::with_default("v_mps", "number", "m/s", "1.0", "Forward speed."),
+            Field::required("sigma_mps", "number", "m/s", "Noise of each radial speed."),
+            Field::required("theta_steps", "integer", "", "Headings on the marginalisation grid over [-pi, pi)."),
+            Field::required("grid", "study.rfid_maps.grid", "", "The (x, y) grid."),
+        ]),
+    };
+}
+
+impl GridSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid_maps.grid",
+        about: "A grid over the plane (at most 4 million points).",
+        shape: Shape::Fields(&[
+            Field::required("x_m", "(x, y)", "m", "x range, increasing."),
+            Field::required("y_m", "(x, y)", "m", "y range, increasing."),
+            Field::required("step_m", "number", "m", "Cell size (> 0)."),
+        ]),
+    };
 }

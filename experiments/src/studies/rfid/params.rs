@@ -3,6 +3,7 @@
 use crate::error::InputError;
 use crate::schema::{Experiment, check_file_name, positive};
 use locus_robots::drives::DriveSpec;
+use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_sensors::rfid::AntennaMount;
 use locus_worlds::{Pose, World};
 use serde::{Deserialize, Serialize};
@@ -378,4 +379,237 @@ impl RfidParams {
         }
         Ok(())
     }
+}
+
+/// The rfid study's sections of the experiment reference.
+pub const REFERENCE: &[Section] = &[
+    RfidParams::REFERENCE,
+    ReaderSpec::REFERENCE,
+    MOUNT,
+    BeamSpec::REFERENCE,
+    ReaderModeSpec::REFERENCE,
+    Gen2Spec::REFERENCE,
+    LINK,
+    LayoutSpec::REFERENCE,
+    TrajectorySpec::REFERENCE,
+];
+
+impl RfidParams {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid",
+        about: "RFID phase tracking (thesis ch. 7): encoders fused with the radial speeds of passive UHF tags. \
+                `Rfid(...)`, with exactly one robot.",
+        shape: Shape::Fields(&[
+            Field::required("readers", "[study.rfid.reader, ...]", "", "The readers compared (at least one)."),
+            Field::required("layouts", "[study.rfid.layout, ...]", "", "The tag layouts compared (at least one)."),
+            Field::with_default(
+                "trajectories",
+                "[study.rfid.trajectory, ...]",
+                "",
+                "[]",
+                "The paths driven, each replacing the robot's start and drive (none: the robot as written).",
+            ),
+            Field::required(
+                "divergence_m",
+                "number",
+                "m",
+                "A run diverged when its final position error exceeds this.",
+            ),
+            Field::with_default(
+                "rank_threshold",
+                "number",
+                "",
+                "1e-6",
+                "Singular values of O (7.11) below this fraction of the largest count as zero, in (0, 1).",
+            ),
+        ]),
+    };
+}
+
+impl ReaderSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid.reader",
+        about: "A named reader: an entry of the rfid study's `readers: [...]`.",
+        shape: Shape::Fields(&[
+            Field::required("name", "string", "", "Name in outputs (letters, digits, `_`, `-`; unique)."),
+            Field::with_default("mount", "sensor.rfid_mount", "", "()", "Where the antenna sits on the robot."),
+            Field::optional(
+                "range_max_m",
+                "number",
+                "m",
+                "unlimited",
+                "Read range (> 0; absent: unlimited, thesis 7.3.1).",
+            ),
+            Field::optional("beam", "study.rfid.beam", "", "every direction", "The antenna's beam."),
+            Field::required("mode", "study.rfid.reader.mode", "", "How tags are read."),
+            Field::with_default(
+                "input_noise_in_r",
+                "bool",
+                "",
+                "false",
+                "The filter's R also carries the encoders' noise on every predicted radial speed.",
+            ),
+        ]),
+    };
+}
+
+const MOUNT: Section = Section {
+    name: "sensor.rfid_mount",
+    about: "Where the reader antenna sits on the robot, body frame (default: the rear-axle mid-point, Fig. 7.1).",
+    shape: Shape::Fields(&[
+        Field::with_default("x_m", "number", "m", "0.0", "Forward offset from the rear-axle mid-point."),
+        Field::with_default("y_m", "number", "m", "0.0", "Leftward offset from the rear-axle mid-point."),
+    ]),
+};
+
+impl BeamSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid.beam",
+        about: "The antenna's beam in the body frame: tags outside it are not read.",
+        shape: Shape::Fields(&[
+            Field::with_default("boresight_rad", "number", "rad", "0.0", "Boresight from the robot's heading."),
+            Field::required("half_width_rad", "number", "rad", "Half the full beam width, in (0, pi]."),
+        ]),
+    };
+}
+
+impl ReaderModeSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid.reader.mode",
+        about: "How a reader reads: the thesis's idealisation or an EPC Gen2 reader.",
+        shape: Shape::Variants(&[
+            Variant::fields(
+                "Ideal",
+                &[Field::required(
+                    "sigma_mps",
+                    "number",
+                    "m/s",
+                    "Standard deviation of a radial speed (thesis: 0.05).",
+                )],
+                "Thesis 7.3: every tag in range at every encoder sample, radial speed with Gaussian noise.",
+            ),
+            Variant::section(
+                "Gen2",
+                "study.rfid.gen2",
+                "EPC Gen2 inventory rounds (Q-algorithm), phases, pairs unwrapped into radial speeds.",
+            ),
+        ]),
+    };
+}
+
+impl Gen2Spec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid.gen2",
+        about: "An EPC Gen2 reader: `Gen2(...)` of a reader's mode.",
+        shape: Shape::Fields(&[
+            Field::with_default(
+                "link",
+                "sensor.gen2_link",
+                "",
+                "(tari_us: 6.25, blf_khz: 640.0, encoding: Fm0)",
+                "Air link (Tari, BLF, encoding).",
+            ),
+            Field::with_default(
+                "wavelengths_m",
+                "[number, ...]",
+                "m",
+                "[0.3463006330137461, 0.3460607849474778, 0.3458212688891452, 0.3455820841498559]",
+                "Wavelength of each hop channel (default the four ETSI channels 865.7-867.5 MHz).",
+            ),
+            Field::with_default("hop_dwell_s", "number", "s", "4.0", "Time on a channel before hopping (ETSI dwell)."),
+            Field::with_default("phase_sigma_rad", "number", "rad", "0.1", "Phase noise."),
+            Field::with_default(
+                "phase_resolution_rad",
+                "number",
+                "rad",
+                "0.0015339807878856412",
+                "Phase resolution (2 pi / 4096, Impinj's 12 bits).",
+            ),
+            Field::with_default(
+                "pair_interval_s",
+                "number",
+                "s",
+                "0.04",
+                "Shortest time between the two reads of a radial-speed pair.",
+            ),
+            Field::with_default("q_initial", "number", "", "4.0", "Initial Q_fp of the Q-algorithm, in [0, 15]."),
+            Field::with_default("q_step", "number", "", "0.3", "Q-algorithm step C, in (0, 1]."),
+        ]),
+    };
+}
+
+const LINK: Section = Section {
+    name: "sensor.gen2_link",
+    about: "The EPC Gen2 air link of a reader: what sets the length of every inventory slot (default when \
+            omitted: Tari 6.25 us, BLF 640 kHz, FM0).",
+    shape: Shape::Fields(&[
+        Field::required("tari_us", "number", "us", "Reader data-0 symbol (6.25, 12.5 or 25)."),
+        Field::required("blf_khz", "number", "kHz", "Backscatter link frequency (40-640)."),
+        Field::required("encoding", "Fm0 | Miller2 | Miller4 | Miller8", "", "The tags' encoding."),
+    ]),
+};
+
+impl LayoutSpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid.layout",
+        about: "A named set of tags: an entry of the rfid study's `layouts: [...]`.",
+        shape: Shape::Variants(&[
+            Variant::fields(
+                "Tags",
+                &[
+                    Field::required("name", "string", "", "Name in outputs."),
+                    Field::required("tags", "[(x, y), ...]", "m", "Tag positions (inside the world)."),
+                ],
+                "Tags at listed positions.",
+            ),
+            Variant::fields(
+                "Grid",
+                &[
+                    Field::required("name", "string", "", "Name in outputs."),
+                    Field::required(
+                        "spacing_m",
+                        "number",
+                        "m",
+                        "Distance between adjacent tags (no larger than the world).",
+                    ),
+                ],
+                "A square grid centred in the world's bounds (thesis 7.3.2).",
+            ),
+        ]),
+    };
+}
+
+impl TrajectorySpec {
+    /// Its section of the experiment reference.
+    pub const REFERENCE: Section = Section {
+        name: "study.rfid.trajectory",
+        about: "A named path: an entry of the rfid study's `trajectories: [...]`.",
+        shape: Shape::Variants(&[
+            Variant::fields(
+                "Path",
+                &[
+                    Field::required("name", "string", "", "Name in outputs."),
+                    Field::required("start", "pose", "", "True initial pose."),
+                    Field::required("drive", "drive", "", "How it moves (not `Replay`)."),
+                ],
+                "A given start and drive.",
+            ),
+            Variant::fields(
+                "Random",
+                &[
+                    Field::required("name", "string", "", "Name in outputs."),
+                    Field::required("waypoints", "integer", "", "Random points after the start (at least 1)."),
+                    Field::required("speed_mps", "number", "m/s", "Peak speed of the Waypoints drive."),
+                    Field::required("margin_m", "number", "m", "Distance kept from the world's bounds."),
+                ],
+                "A new random path in every run (thesis 7.3.2): random waypoints inside the world's bounds.",
+            ),
+        ]),
+    };
 }
