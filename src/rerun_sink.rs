@@ -214,6 +214,10 @@ struct RobotTrack {
     ranges_fused: EntityPath,
     /// The links drawn now (exchanges of the last [`LINK_FLASH_NS`]), oldest first.
     links: Vec<Link>,
+    /// `world/robots/<robot>/rfid/reads`.
+    rfid_reads: EntityPath,
+    /// The RFID reads drawn now (antenna to tag, the last [`LINK_FLASH_NS`]), oldest first.
+    reads: Vec<Link>,
 }
 
 impl RobotTrack {
@@ -257,19 +261,32 @@ impl RobotTrack {
 
     /// Logs the links drawn now; an empty set clears the entity.
     fn log_links(&self, rec: &RecordingStream) -> Result<(), String> {
-        let result = if self.links.is_empty() {
-            rec.log(self.uwb_links.clone(), &LineStrips2D::clear_fields())
-        } else {
-            let color = |l: &Link| if l.arrived { LINK_OK_COLOR } else { LINK_LOST_COLOR };
-            rec.log(
-                self.uwb_links.clone(),
-                &LineStrips2D::new(self.links.iter().map(|l| [l.anchor, l.tag]))
-                    .with_colors(self.links.iter().map(color))
-                    .with_radii([LINK_RADIUS_M]),
-            )
-        };
-        result.map_err(|e| e.to_string())
+        log_link_set(rec, &self.uwb_links, &self.links)
     }
+
+    /// Drops the RFID reads older than [`LINK_FLASH_NS`] at `t` and logs what is left when
+    /// anything changed (`added`: a read was just pushed).
+    fn refresh_reads(&mut self, rec: &RecordingStream, t: SimTime, added: bool) -> Result<(), String> {
+        let before = self.reads.len();
+        self.reads.retain(|l| t.as_nanos().saturating_sub(l.t.as_nanos()) < LINK_FLASH_NS);
+        if added || self.reads.len() != before { log_link_set(rec, &self.rfid_reads, &self.reads) } else { Ok(()) }
+    }
+}
+
+/// Logs a set of links (green: arrived, red: lost); an empty set clears the entity.
+fn log_link_set(rec: &RecordingStream, path: &EntityPath, links: &[Link]) -> Result<(), String> {
+    let result = if links.is_empty() {
+        rec.log(path.clone(), &LineStrips2D::clear_fields())
+    } else {
+        let color = |l: &Link| if l.arrived { LINK_OK_COLOR } else { LINK_LOST_COLOR };
+        rec.log(
+            path.clone(),
+            &LineStrips2D::new(links.iter().map(|l| [l.anchor, l.tag]))
+                .with_colors(links.iter().map(color))
+                .with_radii([LINK_RADIUS_M]),
+        )
+    };
+    result.map_err(|e| e.to_string())
 }
 
 /// The true path driven so far, thinned.
@@ -548,6 +565,21 @@ impl RerunSink {
                     marker: None,
                 }
             }
+            EventKind::TagRead { tag_position, antenna_position, .. } => {
+                let Some(track) = state.robots.get_mut(*robot).and_then(Option::as_mut) else {
+                    return Ok(());
+                };
+                if !tag_position.iter().chain(antenna_position).all(|v| v.is_finite()) {
+                    return Ok(());
+                }
+                track.reads.push(Link {
+                    t,
+                    anchor: to_f32(*tag_position),
+                    tag: to_f32(*antenna_position),
+                    arrived: true,
+                });
+                return track.refresh_reads(rec, t, true);
+            }
             // Kinds added by new processes show up here once they have a presentation.
             _ => return Ok(()),
         };
@@ -701,9 +733,12 @@ impl RobotTrack {
             uwb_links: EntityPath::root(),
             ranges_fused: path_of(&["plots", &info.name, "uwb", "ranges_fused"]),
             links: Vec::new(),
+            rfid_reads: EntityPath::root(),
+            reads: Vec::new(),
             base,
         };
         track.uwb_links = track.entity(&["uwb", "links"]);
+        track.rfid_reads = track.entity(&["rfid", "reads"]);
         track.true_pose = track.entity(&["true_pose"]);
         track.path = track.entity(&["path"]);
         track.events = track.entity(&["events"]);
@@ -950,6 +985,9 @@ fn log_sample(rec: &RecordingStream, state: &mut RunState, t: SimTime, s: &Robot
     }
     if !track.links.is_empty() && track.expire_links(t) {
         track.log_links(rec)?;
+    }
+    if !track.reads.is_empty() {
+        track.refresh_reads(rec, t, false)?;
     }
     if let (Some(lambda_m), Some(est), Some(e)) =
         (state.guarantee_radius_m, s.estimates.first(), track.estimators.first())

@@ -101,6 +101,16 @@ pub enum EventKind {
         /// Every estimator's belief just before the fix (thesis Fig. 4.11's errors).
         before: Vec<EstimateSample>,
     },
+    /// An RFID reader read a tag (the ideal reader: every tag in range at an encoder sample;
+    /// a Gen2 reader: the tag's reply in an inventory slot).
+    TagRead {
+        /// Tag index (in the layout's order).
+        tag: usize,
+        /// Tag position, m.
+        tag_position: [f64; 2],
+        /// The reader antenna's true position, m.
+        antenna_position: [f64; 2],
+    },
     /// A ranging round ended; when it delivered ranges they were fused right after.
     RangingDone {
         /// When its trigger asked for it.
@@ -127,6 +137,7 @@ impl EventKind {
             EventKind::Ranging { .. } => EventMask::RANGING,
             EventKind::LandmarkDetected { .. } => EventMask::LANDMARK_DETECTED,
             EventKind::RangingDone { .. } => EventMask::RANGING_DONE,
+            EventKind::TagRead { .. } => EventMask::TAG_READ,
         }
     }
 }
@@ -152,6 +163,8 @@ impl EventMask {
     pub const LANDMARK_DETECTED: Self = Self(1 << 4);
     /// [`EventKind::RangingDone`].
     pub const RANGING_DONE: Self = Self(1 << 5);
+    /// [`EventKind::TagRead`].
+    pub const TAG_READ: Self = Self(1 << 6);
 
     /// Both sets.
     pub const fn union(self, other: Self) -> Self {

@@ -27,6 +27,7 @@
 use super::{Context, EncoderPass, Process, RobotSetup};
 use crate::rng::{ChaCha8Rng, stream_for};
 use crate::sim::config::{EngineError, SimConfig};
+use crate::telemetry::EventKind;
 use crate::time::SimTime;
 use locus_robots::kinematics::{Body, OdometryInput};
 use locus_sensors::MeasurementModel;
@@ -465,6 +466,7 @@ impl RfidProcess {
         let reported =
             phase.reported_rad(d, g.tag_offsets[tag] + g.channel_offsets[channel], g.cfg.phase_sigma_rad * noise);
         st.stats.reads[tag] += 1;
+        ctx.emit(i, EventKind::TagRead { tag, tag_position: t, antenna_position: antenna });
         let here = Anchor { time: ctx.now, phase_rad: reported, channel, true_d_m: d };
         let Some(a) = g.anchors[tag] else {
             g.anchors[tag] = Some(here);
@@ -510,6 +512,8 @@ impl Process for RfidProcess {
             let dt_s = (s.now.0.saturating_sub(st.last_time.0)) as f64 / 1e9;
             let from = std::mem::replace(&mut st.last_truth, s.truth);
             st.last_time = s.now;
+            // Cleared first: the after-pass reports this sample's reads from it.
+            st.read.clear();
             if dt_s <= 0.0 {
                 return Ok(());
             }
@@ -517,7 +521,6 @@ impl Process for RfidProcess {
             let (v_true, w_true) = velocities(&r.body, &truth_input, dt_s);
             let (v_enc, w_enc) = velocities(&r.body, &s.reading, dt_s);
             let antenna = st.cfg.mount.position(&s.truth);
-            st.read.clear();
             for (i, t) in st.cfg.tags.iter().enumerate() {
                 if st.cfg.reads(antenna, s.truth.theta_rad, *t) {
                     st.read.push(i);
@@ -584,8 +587,21 @@ impl Process for RfidProcess {
         })
     }
 
-    /// Starts the inventory of every Gen2 reader at its robot's first encoder sample.
+    /// Reports the ideal readers' reads of this sample (made in the parallel pass, reported in
+    /// robot order), and starts the inventory of every Gen2 reader at its robot's first
+    /// encoder sample.
     fn after_encoder_sample(&mut self, ctx: &mut Context<'_, Event>) -> Result<(), EngineError> {
+        for (i, st) in self.readers.iter_mut().enumerate() {
+            let Some(st) = st.as_deref_mut() else { continue };
+            // Only robots sampled now read; the Gen2 reader reports its reads as they happen.
+            if st.gen2.is_some() || st.last_time != ctx.now {
+                continue;
+            }
+            let antenna = st.cfg.mount.position(&st.last_truth);
+            for &tag in &st.read {
+                ctx.emit(i, EventKind::TagRead { tag, tag_position: st.cfg.tags[tag], antenna_position: antenna });
+            }
+        }
         for i in 0..self.readers.len() {
             let Some(g) = self.readers[i].as_deref_mut().and_then(|st| st.gen2.as_mut()) else { continue };
             if !std::mem::replace(&mut g.started, true) {

@@ -87,6 +87,7 @@ fn kind_name(kind: &EventKind) -> &'static str {
         EventKind::Ranging { .. } => "ranging",
         EventKind::LandmarkDetected { .. } => "landmark",
         EventKind::RangingDone { .. } => "done",
+        EventKind::TagRead { .. } => "tag_read",
     }
 }
 

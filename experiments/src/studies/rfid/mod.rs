@@ -334,6 +334,10 @@ impl Study for Rfid {
 
     /// Runs every cell; the run's extra sink (recording, traces) observes the first cell.
     fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
+        // The recording (the first cell) shows its tags.
+        if let Some(c) = self.cells.first() {
+            extra.overlay(run, "rfid_tags", &self.params.layouts[c.layout].tags(&prepared.world), &[]);
+        }
         let mut cells = Vec::with_capacity(self.cells.len());
         let mut extra = Some(extra);
         for c in 0..self.cells.len() {
