@@ -565,7 +565,7 @@ impl RerunSink {
                     marker: None,
                 }
             }
-            EventKind::TagRead { tag_position, antenna_position, .. } => {
+            EventKind::TagRead { tag_position, antenna_position, range_m, .. } => {
                 let Some(track) = state.robots.get_mut(*robot).and_then(Option::as_mut) else {
                     return Ok(());
                 };
@@ -578,6 +578,17 @@ impl RerunSink {
                     tag: to_f32(*antenna_position),
                     arrived: true,
                 });
+                // The antenna's read range around it, where the reads come from.
+                if let Some(r) = range_m.filter(|r| r.is_finite() && *r > 0.0) {
+                    let ring: Vec<[f32; 2]> = (0..=RANGE_SEGMENTS)
+                        .map(|k| {
+                            let a = std::f64::consts::TAU * k as f64 / RANGE_SEGMENTS as f64;
+                            to_f32([antenna_position[0] + r * a.cos(), antenna_position[1] + r * a.sin()])
+                        })
+                        .collect();
+                    let strip = LineStrips2D::new([ring]).with_radii([LINK_RADIUS_M]).with_colors([RANGE_COLOR]);
+                    rec.log(track.entity(&["rfid", "range"]), &strip).map_err(err)?;
+                }
                 return track.refresh_reads(rec, t, true);
             }
             // Kinds added by new processes show up here once they have a presentation.
@@ -1068,6 +1079,11 @@ fn log_authority(
     }
     Ok(())
 }
+
+/// Segments of a reader's range circle.
+const RANGE_SEGMENTS: usize = 48;
+/// Colour of a reader's range circle.
+const RANGE_COLOR: [u8; 4] = [90, 140, 220, 120];
 
 /// Ring colour while the robot steers (authority drives).
 const ROBOT_STEERS_COLOR: [u8; 4] = [40, 170, 60, 200];

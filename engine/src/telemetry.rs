@@ -110,6 +110,8 @@ pub enum EventKind {
         tag_position: [f64; 2],
         /// The reader antenna's true position, m.
         antenna_position: [f64; 2],
+        /// The reader's read range, m (`None`: unlimited).
+        range_m: Option<f64>,
     },
     /// A ranging round ended; when it delivered ranges they were fused right after.
     RangingDone {

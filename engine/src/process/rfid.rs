@@ -466,7 +466,8 @@ impl RfidProcess {
         let reported =
             phase.reported_rad(d, g.tag_offsets[tag] + g.channel_offsets[channel], g.cfg.phase_sigma_rad * noise);
         st.stats.reads[tag] += 1;
-        ctx.emit(i, EventKind::TagRead { tag, tag_position: t, antenna_position: antenna });
+        let range_m = st.cfg.range_max_m;
+        ctx.emit(i, EventKind::TagRead { tag, tag_position: t, antenna_position: antenna, range_m });
         let here = Anchor { time: ctx.now, phase_rad: reported, channel, true_d_m: d };
         let Some(a) = g.anchors[tag] else {
             g.anchors[tag] = Some(here);
@@ -599,7 +600,13 @@ impl Process for RfidProcess {
             }
             let antenna = st.cfg.mount.position(&st.last_truth);
             for &tag in &st.read {
-                ctx.emit(i, EventKind::TagRead { tag, tag_position: st.cfg.tags[tag], antenna_position: antenna });
+                let kind = EventKind::TagRead {
+                    tag,
+                    tag_position: st.cfg.tags[tag],
+                    antenna_position: antenna,
+                    range_m: st.cfg.range_max_m,
+                };
+                ctx.emit(i, kind);
             }
         }
         for i in 0..self.readers.len() {
