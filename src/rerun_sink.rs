@@ -514,7 +514,7 @@ impl RerunSink {
             EventKind::DriveFinished => EventNote {
                 robot: *robot,
                 level: TextLogLevel::INFO,
-                text: format!("{} reached the end of its path", name(*robot)),
+                text: format!("{} finished its drive", name(*robot)),
                 marker: Some(("finished", FINISHED_COLOR)),
             },
             EventKind::RangingRequested => EventNote {

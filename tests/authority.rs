@@ -56,6 +56,8 @@ fn bad_authority_parameters_are_located_input_errors() {
         ("points: [(5.0, -7.0), (5.0, 7.0)]", "points: [(-8.9, -7.0)]", "study.path"),
         ("model: Neutral", "model: Reckless", "Reckless"),
         ("spacing_m: 1.0", "spacing_m: 0.0", "study.landmarks[0].at.spacing_m"),
+        ("spacing_m: 1.0", "spacing_m: 1e-9", "study.landmarks[0].at.spacing_m"),
+        ("reading_periods_s: [0.0, 1.0, 3.0, 4.0]", "reading_periods_s: [0.0, 1.0, 1.0]", "study.reading_periods_s[2]"),
     ];
     for (from, to, want) in cases {
         let (dir, path) = variant_of(base, from, to);

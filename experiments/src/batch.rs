@@ -368,9 +368,10 @@ fn merge_study<S: Study>(
         if f.records.len() != f.shard.runs(total).len() || f.first_run != f.shard.runs(total).start {
             return Err(InputError::msg("shard file is incomplete").in_file(&path).into());
         }
-        // The plan is deterministic (same experiment, seed and mode, as the fingerprint
-        // checked): every shard computed the same one, up to the wall times it records for
-        // timings.json, which come from shard 0 (the lowest index given) whatever the order.
+        // Every shard computed the plan of the same experiment, seed and mode (the fingerprint
+        // checked); it is deterministic up to the wall times it records for timings.json and,
+        // for the placement, the exact MILP run under a wall-clock limit (issue 12). Shard 0's
+        // (the lowest index given) is used whatever the order, as an unsharded run has it.
         if plan.as_ref().is_none_or(|(index, _)| f.shard.index < *index) {
             plan = Some((f.shard.index, f.plan));
         }

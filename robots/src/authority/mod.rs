@@ -136,6 +136,8 @@ pub struct Authority {
     switches: u64,
     robot_s: f64,
     last_t_s: Option<f64>,
+    /// The walker was behind the finish line at the last tick.
+    behind_finish: bool,
     finished_at_s: Option<f64>,
     reached: bool,
 }
@@ -186,6 +188,7 @@ impl Authority {
             switches: 0,
             robot_s: 0.0,
             last_t_s: None,
+            behind_finish: false,
             finished_at_s: None,
             reached: false,
         })
@@ -245,17 +248,28 @@ impl Authority {
     ) -> Command {
         let dt = self.last_t_s.map_or(0.0, |l| (t_s - l).max(0.0));
         self.last_t_s = Some(t_s);
-        if self.q {
-            self.robot_s += dt;
-        }
         if self.finished_at_s.is_some() {
             return Command::default();
         }
-        // The finish line: the normal to the path at its end, crossed forward.
+        if self.q {
+            self.robot_s += dt;
+        }
+        // A non-finite truth or estimate has no path to follow: stop rather than steer on NaN.
+        if !truth.is_finite()
+            || estimate.as_ref().is_some_and(|(p, c)| !p.is_finite() || !c.iter().all(|v| v.is_finite()))
+        {
+            return Command::default();
+        }
+        // The finish line: the normal to the path at its end, crossed forward near the end of
+        // the path (a path that winds back may pass behind its own finish line earlier).
         let at_end = FrenetPath::chi(&self.path.at(self.path.length_m()), truth);
-        if at_end[0] >= 0.0 {
+        let crossed = self.behind_finish && at_end[0] >= 0.0;
+        self.behind_finish = at_end[0] < 0.0;
+        if crossed && self.path.closest(truth.position()).0 >= self.path.length_m() - 2.0 * self.goal_radius_m {
             self.finished_at_s = Some(t_s);
             self.reached = at_end[1].abs() <= self.goal_radius_m;
+            // The walker stands at the goal: nobody steers any more.
+            self.q = false;
             return Command::default();
         }
         let v = self.user.speed_mps();

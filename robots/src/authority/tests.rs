@@ -101,3 +101,27 @@ fn a_cooperative_user_returns_to_the_path_and_a_wandering_one_leaves_it() {
     let (_, _, trace) = drive(b, Pose::new(0.0, 0.0, 0.0), Matrix3::zeros(), 20.0);
     assert!(trace[1999].1 > 1.5, "drifted off: {} m", trace[1999].1);
 }
+
+/// A path that winds back starts beyond its own finish line (the normal at its end): the walk
+/// ends only when the walker crosses that line near the path's end.
+#[test]
+fn a_winding_path_ends_at_its_finish_line_not_where_it_starts() {
+    let path = FrenetPath::through(&Pose::new(0.0, 0.0, 0.0), &[[5.0, 0.0], [5.0, 5.0], [1.0, 5.0]], 1.0).unwrap();
+    let spec = AuthoritySpec { path, ..spec(Policy::AlwaysRobot, UserModel::Neutral) };
+    let a = Authority::new(spec).unwrap();
+    let (end, a, trace) = drive(a, Pose::new(0.0, 0.0, 0.0), Matrix3::zeros(), 40.0);
+    assert!(trace.len() > 100 && a.finished() && a.reached(), "finished at {end:?}");
+    assert!((end.x_m - 1.0).abs() < 0.05 && (end.y_m - 5.0).abs() < 0.3, "at the end of the path: {end:?}");
+}
+
+/// A non-finite truth or estimate stops the walker instead of steering on NaN.
+#[test]
+fn a_non_finite_pose_stops_the_walker() {
+    let mut a = Authority::new(spec(Policy::AlwaysRobot, UserModel::Neutral)).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let nan = Pose::new(f64::NAN, 0.0, 0.0);
+    assert_eq!(a.tick(0.0, &nan, None, Some(&mut rng)), Command::default());
+    let bad = Some((nan, Matrix3::identity()));
+    assert_eq!(a.tick(0.1, &Pose::new(0.0, 0.0, 0.0), bad, Some(&mut rng)), Command::default());
+    assert!(a.sample().s_m.is_finite());
+}

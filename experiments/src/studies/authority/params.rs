@@ -189,7 +189,10 @@ impl AuthorityParams {
                         return Err(InputError::field(format!("{at}.at[{i}]"), "must be finite"));
                     }
                 }
-                LandmarkSpec::AlongPath { spacing_m } => positive(&format!("{at}.at.spacing_m"), *spacing_m)?,
+                LandmarkSpec::AlongPath { spacing_m } => {
+                    // As a candidate lattice: finer only multiplies the landmarks.
+                    check_candidate_spacing(&format!("{at}.at.spacing_m"), *spacing_m)?
+                }
                 LandmarkSpec::Placed { xi_m, candidate_spacing_m } => {
                     check_xi(&format!("{at}.at.xi_m"), *xi_m, &self.camera)?;
                     if let Some(s) = candidate_spacing_m {
@@ -231,8 +234,27 @@ impl AuthorityParams {
         }
         for (i, p) in self.reading_periods_s.iter().enumerate() {
             non_negative(&format!("study.reading_periods_s[{i}]"), *p)?;
+            if self.reading_periods_s[..i].contains(p) {
+                return Err(InputError::field(
+                    format!("study.reading_periods_s[{i}]"),
+                    format!("{p} s is listed twice"),
+                ));
+            }
             if *p > 3600.0 {
                 return Err(InputError::field(format!("study.reading_periods_s[{i}]"), "must be at most 3600 s"));
+            }
+        }
+        // Cell and file names join the deployment, period, user and policy names with `_`,
+        // which the names may contain: two combinations must not give one name.
+        let mut seen = std::collections::BTreeSet::new();
+        for u in &self.users {
+            for p in &self.policies {
+                if !seen.insert(format!("{}_{}", u.name, p.name)) {
+                    return Err(InputError::field(
+                        "study.users",
+                        format!("user and policy names give the output name {}_{} twice; rename one", u.name, p.name),
+                    ));
+                }
             }
         }
         positive("study.omega_max_radps", self.omega_max_radps)?;
