@@ -5,6 +5,9 @@
 //!
 //! Fixtures live in `tests/data/`; every command writes into a fresh temporary directory.
 
+mod common;
+
+use common::shipped_files;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::io::Read as _;
@@ -596,18 +599,6 @@ fn trace_has_the_sample_at_the_end_of_the_run() {
 // ---------------------------------------------------------------------------------------
 // 4. list, check, schema, shipped names.
 // ---------------------------------------------------------------------------------------
-
-/// Every `experiments/*.ron` file name, sorted.
-fn shipped_files() -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(root().join("experiments"))
-        .expect("experiments/ exists")
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".ron"))
-        .collect();
-    v.sort();
-    assert!(!v.is_empty(), "at least one shipped experiment");
-    v
-}
 
 #[test]
 fn list_shows_every_shipped_experiment() {

@@ -6,7 +6,7 @@ use serde_json::Value;
 
 mod common;
 
-use common::{f, locus, run_ok, variant_of};
+use common::{assert_rejected, f, run_ok, variant_of};
 
 /// The cell of (trajectory, layout).
 fn cell<'a>(sm: &'a Value, trajectory: &str, layout: &str) -> &'a Value {
@@ -16,22 +16,6 @@ fn cell<'a>(sm: &'a Value, trajectory: &str, layout: &str) -> &'a Value {
         .iter()
         .find(|c| c["trajectory"] == trajectory && c["layout"] == layout)
         .unwrap_or_else(|| panic!("no cell {trajectory}/{layout}"))
-}
-
-/// `check` and `run` both exit 2 with every `expect` on stderr and write nothing.
-fn assert_rejected(file: &str, expect: &[&str]) {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let out = tmp.path().join("out");
-    for args in [vec!["check", file], vec!["run", file, "--quick", "--out", out.to_str().expect("utf-8")]] {
-        let o = locus(&args);
-        let stderr = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "locus {args:?}: {stderr}");
-        assert!(!stderr.contains("panicked"), "{stderr}");
-        for e in expect {
-            assert!(stderr.contains(e), "locus {args:?}: stderr should contain {e:?}:\n{stderr}");
-        }
-    }
-    assert!(!out.exists(), "a rejected run wrote {out:?}");
 }
 
 const OBS: &str = "experiments/rfid_observability.ron";

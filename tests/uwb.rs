@@ -6,7 +6,7 @@ use serde_json::Value;
 
 mod common;
 
-use common::{f, locus, run_ok, variant_of};
+use common::{assert_rejected, f, run_ok, variant_of};
 
 /// The cell of (variant, policy).
 fn cell<'a>(sm: &'a Value, variant: &str, policy: &str) -> &'a Value {
@@ -16,22 +16,6 @@ fn cell<'a>(sm: &'a Value, variant: &str, policy: &str) -> &'a Value {
         .iter()
         .find(|c| c["variant"] == variant && c["policy"] == policy)
         .unwrap_or_else(|| panic!("no cell {variant}/{policy}"))
-}
-
-/// `check` and `run` both exit 2 with every `expect` on stderr and write nothing.
-fn assert_rejected(file: &str, expect: &[&str]) {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let out = tmp.path().join("out");
-    for args in [vec!["check", file], vec!["run", file, "--quick", "--out", out.to_str().expect("utf-8")]] {
-        let o = locus(&args);
-        let stderr = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "locus {args:?}: {stderr}");
-        assert!(!stderr.contains("panicked"), "{stderr}");
-        for e in expect {
-            assert!(stderr.contains(e), "locus {args:?}: stderr should contain {e:?}:\n{stderr}");
-        }
-    }
-    assert!(!out.exists(), "a rejected run wrote {out:?}");
 }
 
 #[test]
@@ -202,15 +186,6 @@ fn fleet_quick_collisions_and_determinism() {
 /// the field to change, before anything is simulated or written.
 #[test]
 fn a_fleet_packed_tighter_than_its_bodies_is_bad_input_for_check_and_run() {
-    let (dir, path) = variant_of("experiments/uwb_fleet.ron", "fleet_spacing_m: 0.6", "fleet_spacing_m: 0.3");
-    let out = dir.path().join("out");
-    for args in [vec!["check", &path, "--quick"], vec!["run", &path, "--quick", "--out", out.to_str().expect("utf-8")]]
-    {
-        let o = locus(&args);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "locus {args:?}: {err}");
-        assert!(err.contains("bad.ron:") && err.contains("study.fleet_spacing_m: 0.3 m is not more than"), "{err}");
-        assert!(!err.contains("panicked"), "{err}");
-    }
-    assert!(!out.exists(), "a rejected run writes nothing");
+    let (_dir, path) = variant_of("experiments/uwb_fleet.ron", "fleet_spacing_m: 0.6", "fleet_spacing_m: 0.3");
+    assert_rejected(&path, &["bad.ron:", "study.fleet_spacing_m: 0.3 m is not more than"]);
 }

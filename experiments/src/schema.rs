@@ -637,6 +637,25 @@ impl LoadedExperiment {
 
 /// Names that become file names: letters, digits, `_` and `-` only, so they can neither
 /// escape the output directory nor collide after a path separator.
+/// The `name`s of a list's entries become file and output names: each must be a valid file
+/// name (see [`check_file_name`]) and used once. `field` is the list (`study.policies`),
+/// `what` names one entry in the message.
+pub(crate) fn check_names<'a>(
+    field: &str,
+    what: &str,
+    names: impl IntoIterator<Item = &'a str>,
+) -> Result<(), InputError> {
+    let names: Vec<&str> = names.into_iter().collect();
+    for (i, n) in names.iter().enumerate() {
+        let at = format!("{field}[{i}].name");
+        check_file_name(&at, n)?;
+        if names[..i].contains(n) {
+            return Err(InputError::field(at, format!("{what} name {n:?} is used twice")));
+        }
+    }
+    Ok(())
+}
+
 pub(crate) fn check_file_name(field: &str, name: &str) -> Result<(), InputError> {
     if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
         return Err(InputError::field(
@@ -799,13 +818,10 @@ impl Experiment {
         if self.robots.is_empty() && !self.study.allows_no_robots() {
             return Err(InputError::field("robots", "must list at least one robot"));
         }
+        // Robot names become file names (plots/<robot>_*.svg, traces/<run>_<robot>.csv).
+        check_names("robots", "robot", self.robots.iter().map(|r| r.name.as_str()))?;
         for (i, r) in self.robots.iter().enumerate() {
             let f = |s: &str| format!("robots[{i}].{s}");
-            // Robot names become file names (plots/<robot>_*.svg, traces/<run>_<robot>.csv).
-            check_file_name(&f("name"), &r.name)?;
-            if self.robots[..i].iter().any(|o| o.name == r.name) {
-                return Err(InputError::field(f("name"), format!("robot name {:?} is used twice", r.name)));
-            }
             r.body.validate().map_err(|e| InputError::field(f(&format!("body.{}", e.field)), e.message))?;
             r.drive.validate().map_err(|e| InputError::field(f(&format!("drive.{}", e.field)), e.message))?;
             if r.drive.starts_on_path() {

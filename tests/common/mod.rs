@@ -81,3 +81,19 @@ pub fn missing_dataset(source: &str) -> Option<String> {
     (!dir.join("obsmat.txt").is_file())
         .then(|| format!("needs the EWAP dataset, not at {} (set LOCUS_DATA to the datasets root)", dir.display()))
 }
+
+/// `check` and `run` both exit 2 with every `expect` on stderr and write nothing.
+pub fn assert_rejected(file: &str, expect: &[&str]) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("out");
+    for args in [vec!["check", file], vec!["run", file, "--quick", "--out", out.to_str().expect("utf-8")]] {
+        let o = locus(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "locus {args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        for e in expect {
+            assert!(stderr.contains(e), "locus {args:?}: stderr should contain {e:?}:\n{stderr}");
+        }
+    }
+    assert!(!out.exists(), "a rejected run wrote {out:?}");
+}

@@ -1,7 +1,7 @@
 //! The authority study's parameters as an experiment writes them, and their validation.
 
 use crate::error::InputError;
-use crate::schema::{Experiment, InitialSigma, check_file_name, non_negative, positive};
+use crate::schema::{Experiment, InitialSigma, check_names, non_negative, positive};
 use crate::studies::placement::params::{check_candidate_spacing, check_xi};
 use locus_robots::authority::{Approach, FrenetPath, Guard, PathFollower, Policy, User, UserModel};
 use locus_robots::kinematics::Body;
@@ -177,12 +177,9 @@ impl AuthorityParams {
         if self.landmarks.is_empty() {
             return Err(InputError::field("study.landmarks", "must list at least one deployment"));
         }
+        check_names("study.landmarks", "deployment", self.landmarks.iter().map(|l| l.name.as_str()))?;
         for (k, set) in self.landmarks.iter().enumerate() {
             let at = format!("study.landmarks[{k}]");
-            check_file_name(&format!("{at}.name"), &set.name)?;
-            if self.landmarks[..k].iter().any(|o| o.name == set.name) {
-                return Err(InputError::field(format!("{at}.name"), format!("name {:?} is used twice", set.name)));
-            }
             match &set.at {
                 LandmarkSpec::Points(p) => {
                     if let Some(i) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
@@ -204,27 +201,15 @@ impl AuthorityParams {
         if self.policies.is_empty() {
             return Err(InputError::field("study.policies", "must list at least one policy"));
         }
+        check_names("study.policies", "policy", self.policies.iter().map(|p| p.name.as_str()))?;
         for (i, p) in self.policies.iter().enumerate() {
-            check_file_name(&format!("study.policies[{i}].name"), &p.name)?;
-            if self.policies[..i].iter().any(|o| o.name == p.name) {
-                return Err(InputError::field(
-                    format!("study.policies[{i}].name"),
-                    format!("policy name {:?} is used twice", p.name),
-                ));
-            }
             p.policy.validate().map_err(|e| field(&format!("study.policies[{i}].policy"), e))?;
         }
         if self.users.is_empty() {
             return Err(InputError::field("study.users", "must list at least one user"));
         }
+        check_names("study.users", "user", self.users.iter().map(|u| u.name.as_str()))?;
         for (i, u) in self.users.iter().enumerate() {
-            check_file_name(&format!("study.users[{i}].name"), &u.name)?;
-            if self.users[..i].iter().any(|o| o.name == u.name) {
-                return Err(InputError::field(
-                    format!("study.users[{i}].name"),
-                    format!("user name {:?} is used twice", u.name),
-                ));
-            }
             User::new(u.model, self.speed_mps).validate().map_err(|e| {
                 if e.field == "speed_mps" { field("study", e) } else { field(&format!("study.users[{i}].model"), e) }
             })?;

@@ -1,7 +1,7 @@
 //! The rfid study's parameters as an experiment writes them, and their validation.
 
 use crate::error::InputError;
-use crate::schema::{Experiment, check_file_name, positive};
+use crate::schema::{Experiment, check_names, positive};
 use locus_robots::drives::DriveSpec;
 use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_sensors::rfid::AntennaMount;
@@ -236,12 +236,9 @@ impl RfidParams {
         if self.readers.is_empty() {
             return Err(InputError::field("study.readers", "must list at least one reader"));
         }
+        check_names("study.readers", "reader", self.readers.iter().map(|r| r.name.as_str()))?;
         for (k, r) in self.readers.iter().enumerate() {
             let p = format!("study.readers[{k}]");
-            check_file_name(&format!("{p}.name"), &r.name)?;
-            if self.readers[..k].iter().any(|o| o.name == r.name) {
-                return Err(InputError::field(format!("{p}.name"), format!("reader name {:?} is used twice", r.name)));
-            }
             r.mount.validate().map_err(|e| InputError::field(format!("{p}.mount.{}", e.field), e.message))?;
             if let Some(range) = r.range_max_m {
                 positive(&format!("{p}.range_max_m"), range)?;
@@ -287,12 +284,9 @@ impl RfidParams {
         if self.layouts.is_empty() {
             return Err(InputError::field("study.layouts", "must list at least one tag layout"));
         }
+        check_names("study.layouts", "layout", self.layouts.iter().map(LayoutSpec::name))?;
         for (i, l) in self.layouts.iter().enumerate() {
             let f = |s: &str| format!("study.layouts[{i}].{s}");
-            check_file_name(&f("name"), l.name())?;
-            if self.layouts[..i].iter().any(|o| o.name() == l.name()) {
-                return Err(InputError::field(f("name"), format!("layout name {:?} is used twice", l.name())));
-            }
             match l {
                 LayoutSpec::Tags { tags, .. } => {
                     if tags.is_empty() {
@@ -307,12 +301,9 @@ impl RfidParams {
                 LayoutSpec::Grid { spacing_m, .. } => positive(&f("spacing_m"), *spacing_m)?,
             }
         }
+        check_names("study.trajectories", "trajectory", self.trajectories.iter().map(TrajectorySpec::name))?;
         for (i, t) in self.trajectories.iter().enumerate() {
             let f = |s: &str| format!("study.trajectories[{i}].{s}");
-            check_file_name(&f("name"), t.name())?;
-            if self.trajectories[..i].iter().any(|o| o.name() == t.name()) {
-                return Err(InputError::field(f("name"), format!("trajectory name {:?} is used twice", t.name())));
-            }
             match t {
                 TrajectorySpec::Path { start, drive, .. } => {
                     if !start.is_finite() {

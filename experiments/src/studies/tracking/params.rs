@@ -1,7 +1,7 @@
 //! The tracking study's parameters as an experiment writes them, and their validation.
 
 use crate::error::InputError;
-use crate::schema::{AccessSpec, Experiment, MAX_FLEET, backoff_ms, check_file_name, non_negative, positive};
+use crate::schema::{AccessSpec, Experiment, MAX_FLEET, backoff_ms, check_names, non_negative, positive};
 use locus_sensors::reference::{Field, Section, Shape, Variant};
 use serde::{Deserialize, Serialize};
 
@@ -288,12 +288,9 @@ impl TrackingParams {
         if p.policies.is_empty() {
             return Err(InputError::field("study.policies", "must list at least one policy"));
         }
+        check_names("study.policies", "policy", p.policies.iter().map(|x| x.name.as_str()))?;
         for (i, pol) in p.policies.iter().enumerate() {
             let f = |s: &str| format!("study.policies[{i}].{s}");
-            check_file_name(&f("name"), &pol.name)?;
-            if p.policies[..i].iter().any(|o| o.name == pol.name) {
-                return Err(InputError::field(f("name"), format!("policy name {:?} is used twice", pol.name)));
-            }
             if let PolicyTrigger::Matched { policy, .. } = &pol.trigger {
                 match p.policies.iter().find(|o| &o.name == policy) {
                     Some(o) if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
@@ -316,12 +313,9 @@ impl TrackingParams {
                 spec.validate().map_err(|e| InputError::field(f(&format!("trigger.{}", e.field)), e.message))?;
             }
         }
+        check_names("study.variants", "variant", p.variants.iter().map(|x| x.name.as_str()))?;
         for (i, v) in p.variants.iter().enumerate() {
             let f = |s: &str| format!("study.variants[{i}].{s}");
-            check_file_name(&f("name"), &v.name)?;
-            if p.variants[..i].iter().any(|o| o.name == v.name) {
-                return Err(InputError::field(f("name"), format!("variant name {:?} is used twice", v.name)));
-            }
             if let Some(k) = v.k_sqrt_m {
                 non_negative(&f("k_sqrt_m"), k)?;
             }
