@@ -1,24 +1,34 @@
 //! Replay of a recorded timed path: a C1 cubic Hermite (Catmull-Rom) interpolant of the
 //! samples is the time-parameterised reference.
+//!
+//! Its feed-forward yaw rate is not the interpolant's curvature `(x'y'' - y'x'') / v^2`: a
+//! Catmull-Rom interpolant is only C1, its curvature jumps at every sample, and through
+//! densely sampled recordings (100 Hz) those jumps are a sawtooth as fast as the samples.
+//! Where a recorded line meets an arc of 0.2 m at 1 m/s, the curvature rate swings between
+//! -1.7 and 7.5 rad/s around the arc's 5 rad/s every 10 ms; through 100 Hz samples of a
+//! polygon it is a train of spikes. The yaw rate at each sample is instead the central
+//! difference of the tangent headings of its neighbours, `wrap(theta_{i+1} - theta_{i-1}) /
+//! (t_{i+1} - t_{i-1})`, linear in between: exact on a circle, monotone through a turn, and its
+//! integral over an interval matches the interpolant's heading change to second order.
 
 use super::{DriveError, Reference};
-use locus_worlds::Pose;
+use locus_worlds::{Pose, wrap_angle};
 
 /// Below this speed the heading of the interpolant is ill-defined: the reference holds the
 /// heading of the recorded motion instead (a pause in the recording).
 const HEADING_SPEED_EPS_MPS: f64 = 1e-3;
-/// Regularisation of the feed-forward yaw rate `(x'y'' - y'x'') / (v^2 + V^2)`: exact for
-/// walking speeds (~1 m/s: relative change 0.25%), bounded through pauses and cusps.
-const OMEGA_REGULARISATION_MPS: f64 = 0.05;
 
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct ReplayPath {
+    /// Recording times of the samples, s.
     t: Vec<f64>,
     p: Vec<[f64; 2]>,
     /// Tangent (velocity) at each sample.
     m: Vec<[f64; 2]>,
     /// Heading to hold on each interval when the interpolant is (nearly) at rest.
     hold_heading: Vec<f64>,
+    /// Feed-forward yaw rate at each sample, rad/s (see the module documentation).
+    omega: Vec<f64>,
 }
 
 impl ReplayPath {
@@ -62,7 +72,7 @@ impl ReplayPath {
             .collect();
         let first = chords.iter().flatten().next().copied().unwrap_or(0.0);
         let mut last = first;
-        let hold_heading = chords
+        let hold_heading: Vec<f64> = chords
             .iter()
             .map(|c| {
                 if let Some(h) = c {
@@ -71,7 +81,21 @@ impl ReplayPath {
                 last
             })
             .collect();
-        Ok(Self { t, p, m, hold_heading })
+        // Tangent heading at each sample (the held one where the tangent vanishes), and the
+        // yaw rate as its central difference.
+        let heading: Vec<f64> = (0..n)
+            .map(|i| {
+                let v = m[i][0].hypot(m[i][1]);
+                if v > HEADING_SPEED_EPS_MPS { m[i][1].atan2(m[i][0]) } else { hold_heading[i.min(n - 2)] }
+            })
+            .collect();
+        let omega = (0..n)
+            .map(|i| {
+                let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
+                wrap_angle(heading[b] - heading[a]) / (t[b] - t[a])
+            })
+            .collect();
+        Ok(Self { t, p, m, hold_heading, omega })
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -111,7 +135,7 @@ impl ReplayPath {
             // After the recording: hold the final pose at rest.
             return Reference { pose, v_mps: 0.0, omega_radps: 0.0, accel_mps2: 0.0 };
         }
-        let omega = (vel[0] * acc[1] - vel[1] * acc[0]) / (speed * speed + OMEGA_REGULARISATION_MPS.powi(2));
+        let omega = (1.0 - tau) * self.omega[i] + tau * self.omega[i + 1];
         let accel = if speed > HEADING_SPEED_EPS_MPS { (vel[0] * acc[0] + vel[1] * acc[1]) / speed } else { 0.0 };
         Reference { pose, v_mps: speed, omega_radps: omega, accel_mps2: accel }
     }

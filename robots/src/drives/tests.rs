@@ -340,3 +340,48 @@ fn control_input_estimate_is_the_estimators_belief() {
     let blind = ControlInput { t_s: 2.0, truth: &truth, estimator: None, rng: &mut rng };
     assert_eq!(blind.estimate(), None);
 }
+
+/// A walk at 1 m/s, sampled at 100 Hz: 3 m along +x, a quarter turn on a 0.2 m radius
+/// (5 rad/s), 3 m along +y.
+fn sharp_turn_samples() -> Vec<(f64, [f64; 2])> {
+    let r = 0.2;
+    let arc = r * PI / 2.0;
+    let total = 6.0 + arc;
+    (0..=(total / 0.01).floor() as usize)
+        .map(|k| {
+            let s = k as f64 * 0.01;
+            let p = if s <= 3.0 {
+                [s, 0.0]
+            } else if s <= 3.0 + arc {
+                let a = (s - 3.0) / r;
+                [3.0 + r * a.sin(), r - r * a.cos()]
+            } else {
+                [3.0 + r, r + (s - 3.0 - arc)]
+            };
+            (k as f64 * 0.01, p)
+        })
+        .collect()
+}
+
+#[test]
+fn replay_yaw_rate_through_dense_samples_follows_the_turn_without_overshoot() {
+    // Through these 100 Hz samples the interpolant's curvature rate swings between -1.7 and
+    // 7.5 rad/s where the line meets the arc; the feed-forward yaw rate rises from 0 to the
+    // arc's 5 rad/s, holds it, and falls back, never beyond.
+    let d = Drive::replay(&sharp_turn_samples()).expect("valid");
+    let t_end = d.duration_s().expect("finite");
+    let mid = 3.0 + 0.1 * PI / 2.0;
+    let mut prev = 0.0;
+    for i in 0..=20_000 {
+        let t = t_end * i as f64 / 20_000.0;
+        let w = d.reference(t).omega_radps;
+        assert!((-1e-9..=5.0 + 1e-9).contains(&w), "yaw rate {w} at {t} s");
+        if t < mid {
+            assert!(w >= prev - 1e-9, "falls from {prev} to {w} at {t} s before the turn's middle");
+        } else {
+            assert!(w <= prev + 1e-9, "rises from {prev} to {w} at {t} s after the turn's middle");
+        }
+        prev = w;
+    }
+    assert!((d.reference(mid).omega_radps - 5.0).abs() < 1e-6);
+}

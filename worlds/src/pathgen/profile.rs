@@ -73,22 +73,30 @@ pub(crate) struct Motion {
     pub(crate) lateral_accel_mps2: f64,
 }
 
-/// Dense nodes along a route with their speed limits.
+/// Dense nodes along a route with their speed limits. Node `i > 0` ends the interval from
+/// node `i - 1`, which lies on piece `piece[i]` from fraction `u_from[i]` to `u[i]`.
 struct Nodes {
     points: Vec<[f64; 2]>,
     limit_mps: Vec<f64>,
+    piece: Vec<usize>,
+    u_from: Vec<f64>,
+    u: Vec<f64>,
 }
 
 fn densify(pieces: &[Piece], motion: &Motion) -> Nodes {
     let turn_limit = |r: f64| (motion.lateral_accel_mps2 * r).sqrt().min(motion.cruise_mps);
     let mut points = Vec::new();
     let mut limit_mps: Vec<f64> = Vec::new();
+    let (mut piece_of, mut u_from, mut u_to) = (Vec::new(), Vec::new(), Vec::new());
     for (k, piece) in pieces.iter().enumerate() {
         let n = ((piece.length_m() / DS_M).ceil() as usize).max(1);
         let lim = turn_limit(piece.radius_m());
         if k == 0 {
             points.push(piece.point(0.0));
             limit_mps.push(lim);
+            piece_of.push(0);
+            u_from.push(0.0);
+            u_to.push(0.0);
         } else {
             // The junction with the previous piece: the stricter limit, or a stop at a corner.
             let prev = &pieces[k - 1];
@@ -99,9 +107,12 @@ fn densify(pieces: &[Piece], motion: &Motion) -> Nodes {
         for i in 1..=n {
             points.push(piece.point(i as f64 / n as f64));
             limit_mps.push(lim);
+            piece_of.push(k);
+            u_from.push((i - 1) as f64 / n as f64);
+            u_to.push(i as f64 / n as f64);
         }
     }
-    Nodes { points, limit_mps }
+    Nodes { points, limit_mps, piece: piece_of, u_from, u: u_to }
 }
 
 /// Walks `pieces` from rest to rest within `motion`'s limits and samples the position at
@@ -111,9 +122,11 @@ pub(crate) fn walk(id: u32, pieces: &[Piece], motion: &Motion, dt_s: f64) -> Rec
     if pieces.is_empty() {
         return RecordedPath { id, samples: Vec::new() };
     }
-    let Nodes { points, limit_mps } = densify(pieces, motion);
+    let nodes = densify(pieces, motion);
+    let (points, limit_mps) = (&nodes.points, nodes.limit_mps);
     let n = points.len();
-    let ds: Vec<f64> = points.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).collect();
+    // Arc lengths of the intervals (on an arc, slightly longer than the chord between nodes).
+    let ds: Vec<f64> = (1..n).map(|i| (nodes.u[i] - nodes.u_from[i]) * pieces[nodes.piece[i]].length_m()).collect();
     // Forward (acceleration) and backward (braking) passes: v^2 grows by at most 2 a ds.
     let mut v = limit_mps;
     v[0] = 0.0;
@@ -149,9 +162,13 @@ pub(crate) fn walk(id: u32, pieces: &[Piece], motion: &Motion, dt_s: f64) -> Rec
             let span = t[i + 1] - t[i];
             let acc = if span > 0.0 { (v[i + 1] - v[i]) / span } else { 0.0 };
             let s = v[i] * tau + 0.5 * acc * tau * tau;
-            let u = if ds[i] > 0.0 { (s / ds[i]).clamp(0.0, 1.0) } else { 0.0 };
-            let (a, b) = (points[i], points[i + 1]);
-            [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])]
+            let f = if ds[i] > 0.0 { (s / ds[i]).clamp(0.0, 1.0) } else { 0.0 };
+            // On the piece itself, not on the chord between nodes: a sample on the chord of an
+            // arc would turn the smooth turn into a polygon whose corners (a heading step of
+            // DS_M / R at every node) the replay's interpolant reproduces, at 100 Hz sampling,
+            // as yaw-rate spikes of tens of rad/s.
+            let (u0, u1) = (nodes.u_from[i + 1], nodes.u[i + 1]);
+            pieces[nodes.piece[i + 1]].point(u0 + f * (u1 - u0))
         };
         samples.push(PathSample { t_s: tk, x_m: p[0], y_m: p[1] });
     }
@@ -217,5 +234,29 @@ mod tests {
         // sample at t = 6 s is the corner itself.
         assert!((p.samples[30].x_m - 4.0).abs() < 1e-9 && p.samples[30].y_m.abs() < 1e-9);
         assert_eq!(p.samples.len(), 61);
+    }
+
+    #[test]
+    fn samples_lie_on_the_arcs_and_turn_smoothly_at_a_fine_rate() {
+        // A half circle of radius 0.5 m sampled every 10 ms: on the chords between the 5 cm
+        // nodes the heading would step by 0.1 rad at every node and hold in between.
+        let (r, dt) = (0.5, 0.01);
+        let route = [
+            Piece::Line { a: [0.0, 0.0], b: [2.0, 0.0] },
+            Piece::Arc { center: [2.0, r], radius_m: r, start_rad: -FRAC_PI_2, sweep_rad: std::f64::consts::PI },
+            Piece::Line { a: [2.0, 2.0 * r], b: [0.0, 2.0 * r] },
+        ];
+        let p = walk(0, &route, &MOTION, dt);
+        let on_arc: Vec<&PathSample> = p.samples.iter().filter(|s| s.x_m > 2.0 + 1e-9).collect();
+        assert!(on_arc.len() > 100, "{} samples on the arc", on_arc.len());
+        for s in &on_arc {
+            assert!(((s.x_m - 2.0).hypot(s.y_m - r) - r).abs() < 1e-12, "({}, {}) is off the arc", s.x_m, s.y_m);
+        }
+        // The chord heading turns by v dt / R per sample (at most 0.424 * 0.01 / 0.5 = 8.5 mrad
+        // at the arc's speed limit sqrt(0.36 * 0.5)), never by a node's 0.1 rad step.
+        let heading: Vec<f64> =
+            p.samples.windows(2).map(|w| (w[1].y_m - w[0].y_m).atan2(w[1].x_m - w[0].x_m)).collect();
+        let step = heading.windows(2).map(|h| crate::geometry::wrap_angle(h[1] - h[0]).abs()).fold(0.0, f64::max);
+        assert!(step <= 0.4243 * dt / r + 1e-6, "largest heading step {step} rad");
     }
 }
