@@ -16,6 +16,8 @@ fn unicycle(k: f64) -> Body {
         k_left_sqrt_m: k,
         k_right_sqrt_m: k,
         encoder_ticks_per_rev: None,
+        max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+        max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
     })
 }
 
@@ -135,7 +137,14 @@ fn ground_truth_integrates_the_unicycle_exactly() {
     let start = Pose::new(0.0, -1.0, 0.0);
     let drive = Drive::circle(&start, 1.0, 0.5, false).unwrap();
     let period_s = 4.0 * std::f64::consts::PI;
-    let mut sim = Simulation::new(world, vec![robot("r", start, drive, 0.0)], cfg(20.0)).unwrap();
+    // A body that reaches the circle's 0.5 rad/s in its first control period: with the default
+    // 3.2 rad/s^2 it would ramp up over 0.16 s from rest and drive a circle displaced by ~4 cm
+    // (the limiter's effect, tested in the core's unit tests), not the drive's circle.
+    let mut r = robot("r", start, drive, 0.0);
+    if let Body::Unicycle(u) = &mut r.body {
+        u.max_angular_accel_radps2 = 100.0;
+    }
+    let mut sim = Simulation::new(world, vec![r], cfg(20.0)).unwrap();
     let mut max_radius_error: f64 = 0.0;
     struct Radius<'a>(&'a mut f64);
     impl Sink for Radius<'_> {

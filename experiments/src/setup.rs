@@ -77,8 +77,13 @@ impl Prepared {
         let mut robots = Vec::with_capacity(experiment.robots.len());
         for (i, r) in experiment.robots.iter().enumerate() {
             let f = |s: &str| format!("robots[{i}].{s}");
+            // Planned within the body's turn limits now (the engine plans it again, to the
+            // same result), so that a drive the body cannot take is a located input error.
             let drive_for = |start: &Pose| {
-                r.drive.build(start, &recorded).map_err(|e| InputError::field(f("drive"), e.to_string()))
+                r.drive
+                    .build(start, &recorded)
+                    .and_then(|mut d| d.plan_within(&r.body.turn_limits()).map(|()| d))
+                    .map_err(|e| InputError::field(f("drive"), e.to_string()))
             };
             let (start, drive) = if r.drive.starts_on_path() {
                 let drive = drive_for(&Pose::default())?;

@@ -123,6 +123,49 @@ fn arc_between(from: &Pose, to: &Pose) -> (f64, f64) {
     (sign * chord / sinc(0.5 * gamma), gamma)
 }
 
+/// How fast a body can turn: the largest yaw rate its drive gives and the largest change of
+/// yaw rate per second. Every command a simulation applies passes through
+/// [`TurnLimits::limit_omega`] (the engine's control step); drives that plan a reference plan
+/// it within these limits (`Drive::plan_within`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TurnLimits {
+    /// Largest `|omega|`, rad/s.
+    pub max_angular_rate_radps: f64,
+    /// Largest `|d omega / dt|`, rad/s^2.
+    pub max_angular_accel_radps2: f64,
+}
+
+impl TurnLimits {
+    /// Checks both limits (finite and > 0).
+    pub fn validate(&self) -> Result<(), ParamError> {
+        params::positive("max_angular_rate_radps", self.max_angular_rate_radps)?;
+        params::positive("max_angular_accel_radps2", self.max_angular_accel_radps2)
+    }
+
+    /// The yaw rate a body turning at `previous_radps` reaches one control period `dt_s`
+    /// later when `wanted_radps` is commanded: the change is bounded by
+    /// `max_angular_accel_radps2 * dt_s`, the result by `max_angular_rate_radps`. With
+    /// `|previous_radps| <= max_angular_rate_radps` both bounds hold at once. A NaN command
+    /// (or state) stays NaN, so a controller's failure reaches the engine's non-finite-pose
+    /// check instead of being hidden.
+    pub fn limit_omega(&self, previous_radps: f64, wanted_radps: f64, dt_s: f64) -> f64 {
+        if wanted_radps.is_nan() || previous_radps.is_nan() {
+            return f64::NAN;
+        }
+        let step = self.max_angular_accel_radps2 * dt_s.max(0.0);
+        let max = self.max_angular_rate_radps;
+        wanted_radps.max(previous_radps - step).min(previous_radps + step).max(-max).min(max)
+    }
+}
+
+fn default_unicycle_rate_radps() -> f64 {
+    Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS
+}
+
+fn default_unicycle_accel_radps2() -> f64 {
+    Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2
+}
+
 /// A differential-drive (unicycle) robot with wheel encoders (thesis 6.4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -140,9 +183,25 @@ pub struct Unicycle {
     /// Encoder resolution; `None` reads the wheel displacement without quantisation.
     #[serde(default)]
     pub encoder_ticks_per_rev: Option<u32>,
+    /// Largest yaw rate in rad/s (default [`Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS`]).
+    #[serde(default = "default_unicycle_rate_radps")]
+    pub max_angular_rate_radps: f64,
+    /// Largest yaw acceleration in rad/s^2 (default
+    /// [`Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2`]).
+    #[serde(default = "default_unicycle_accel_radps2")]
+    pub max_angular_accel_radps2: f64,
 }
 
 impl Unicycle {
+    /// Default largest yaw rate of a small differential-drive robot, rad/s: the TurtleBot3
+    /// Burger's datasheet gives 2.84 rad/s, the Kobuki base (TurtleBot 2) 180 deg/s = 3.14
+    /// rad/s; 3 rad/s lies between. Every shipped unicycle experiment asks for at most 1 rad/s.
+    pub const DEFAULT_MAX_ANGULAR_RATE_RADPS: f64 = 3.0;
+    /// Default largest yaw acceleration, rad/s^2: 3.2 rad/s^2 is the ROS navigation stack's
+    /// default rotational acceleration limit (`acc_lim_theta` of `base_local_planner` and
+    /// `dwa_local_planner`), tuned for TurtleBot-class bases; full rate in ~1 s.
+    pub const DEFAULT_MAX_ANGULAR_ACCEL_RADPS2: f64 = 3.2;
+
     /// Its section of the experiment reference.
     pub const REFERENCE: Section = Section {
         name: "body.unicycle",
@@ -170,6 +229,20 @@ impl Unicycle {
                 "not quantised",
                 "Encoder ticks per wheel revolution (>= 1): readings are whole ticks.",
             ),
+            Field::with_default(
+                "max_angular_rate_radps",
+                "number",
+                "rad/s",
+                "3.0",
+                "Largest yaw rate (> 0); every command is held within it (TurtleBot3 Burger: 2.84, Kobuki: 3.14).",
+            ),
+            Field::with_default(
+                "max_angular_accel_radps2",
+                "number",
+                "rad/s^2",
+                "3.2",
+                "Largest yaw acceleration (> 0); commands change yaw rate no faster (ROS `acc_lim_theta` default).",
+            ),
         ]),
     };
 
@@ -183,7 +256,15 @@ impl Unicycle {
         if self.encoder_ticks_per_rev == Some(0) {
             return Err(ParamError::new("encoder_ticks_per_rev", "must be >= 1 when given, got 0"));
         }
-        Ok(())
+        self.turn_limits().validate()
+    }
+
+    /// Its yaw-rate and yaw-acceleration limits.
+    pub fn turn_limits(&self) -> TurnLimits {
+        TurnLimits {
+            max_angular_rate_radps: self.max_angular_rate_radps,
+            max_angular_accel_radps2: self.max_angular_accel_radps2,
+        }
     }
 
     /// The input as wheel displacements `(L, R)` in metres; a velocity sample is converted with
@@ -280,6 +361,11 @@ pub struct FriWalk {
     pub sigma_v_omega: f64,
     /// Sampling period `t_s` at which `E` was calibrated, in seconds (Table 4.4: 0.2 s).
     pub odometry_period_s: f64,
+    /// Largest yaw rate in rad/s (default [`FriWalk::DEFAULT_MAX_ANGULAR_RATE_RADPS`]).
+    pub max_angular_rate_radps: f64,
+    /// Largest yaw acceleration in rad/s^2 (default
+    /// [`FriWalk::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2`]).
+    pub max_angular_accel_radps2: f64,
 }
 
 impl Default for FriWalk {
@@ -291,11 +377,34 @@ impl Default for FriWalk {
             sigma_omega2_rad2ps2: 20e-6,
             sigma_v_omega: 2e-6,
             odometry_period_s: 0.2,
+            max_angular_rate_radps: Self::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+            max_angular_accel_radps2: Self::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
         }
     }
 }
 
 impl FriWalk {
+    /// Default largest yaw rate, rad/s: a walker turns with the person pushing it, so its
+    /// turn rate is a walking person's. 1.5 rad/s (86 deg/s) takes a 90 degree corner in about
+    /// a second, a brisk turn for a rollator user (the thesis drove the FriWalk at 0.3 to
+    /// 1.2 m/s over figure-eight paths, 4.5.1). It is above the 1 rad/s the authority study's
+    /// actuators give by default (thesis ch. 5) and above what the planner's walks turn at on
+    /// their corner arcs of radius R (`sqrt(0.36 m/s^2 / R)`: 0.85 rad/s at R = 0.5 m, more
+    /// than 1.5 rad/s only below R = 0.16 m).
+    pub const DEFAULT_MAX_ANGULAR_RATE_RADPS: f64 = 1.5;
+    /// Default largest yaw acceleration, rad/s^2: a walking person changes their turn rate
+    /// within about a step (~0.5 s at a cadence of ~2 steps/s), so 3 rad/s^2 reaches the full
+    /// 1.5 rad/s in half a second.
+    pub const DEFAULT_MAX_ANGULAR_ACCEL_RADPS2: f64 = 3.0;
+
+    /// Its yaw-rate and yaw-acceleration limits.
+    pub fn turn_limits(&self) -> TurnLimits {
+        TurnLimits {
+            max_angular_rate_radps: self.max_angular_rate_radps,
+            max_angular_accel_radps2: self.max_angular_accel_radps2,
+        }
+    }
+
     /// Its section of the experiment reference; the defaults are `FriWalk::default()`.
     pub const REFERENCE: Section = Section {
         name: "body.friwalk",
@@ -338,6 +447,20 @@ impl FriWalk {
                 "0.2",
                 "Period `t_s` at which `E` was calibrated; also the default encoder period.",
             ),
+            Field::with_default(
+                "max_angular_rate_radps",
+                "number",
+                "rad/s",
+                "1.5",
+                "Largest yaw rate (> 0): a walker turns as fast as the person pushing it, a 90 deg corner in ~1 s.",
+            ),
+            Field::with_default(
+                "max_angular_accel_radps2",
+                "number",
+                "rad/s^2",
+                "3.0",
+                "Largest yaw acceleration (> 0): full turn rate within about a step (0.5 s).",
+            ),
         ]),
     };
 
@@ -359,7 +482,8 @@ impl FriWalk {
                 ),
             ));
         }
-        params::positive("odometry_period_s", self.odometry_period_s)
+        params::positive("odometry_period_s", self.odometry_period_s)?;
+        self.turn_limits().validate()
     }
 
     /// The covariance `E` of `[v, omega]` at the calibration period `t_s`.
@@ -478,6 +602,14 @@ impl Body {
         match self {
             Self::Unicycle(u) => u.validate(),
             Self::FriWalk(f) => f.validate(),
+        }
+    }
+
+    /// Its yaw-rate and yaw-acceleration limits.
+    pub fn turn_limits(&self) -> TurnLimits {
+        match self {
+            Self::Unicycle(u) => u.turn_limits(),
+            Self::FriWalk(f) => f.turn_limits(),
         }
     }
 
@@ -603,6 +735,8 @@ mod tests {
             k_left_sqrt_m: 0.004,
             k_right_sqrt_m: 0.004,
             encoder_ticks_per_rev: None,
+            max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+            max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
         }
     }
 
@@ -825,6 +959,66 @@ mod tests {
         assert_eq!(f.validate().unwrap_err().field, "odometry_period_s");
         assert!(FriWalk::default().validate().is_ok());
         assert!(unicycle().validate().is_ok());
+    }
+
+    #[test]
+    fn turn_limits_are_validated_and_default_when_absent() {
+        for (field, bad) in
+            [("max_angular_rate_radps", 0.0), ("max_angular_rate_radps", f64::NAN), ("max_angular_accel_radps2", -1.0)]
+        {
+            let mut u = unicycle();
+            let mut f = FriWalk::default();
+            if field == "max_angular_rate_radps" {
+                (u.max_angular_rate_radps, f.max_angular_rate_radps) = (bad, bad);
+            } else {
+                (u.max_angular_accel_radps2, f.max_angular_accel_radps2) = (bad, bad);
+            }
+            assert_eq!(u.validate().unwrap_err().field, field);
+            assert_eq!(f.validate().unwrap_err().field, field);
+        }
+        let f = FriWalk { max_angular_accel_radps2: f64::INFINITY, ..FriWalk::default() };
+        assert_eq!(f.validate().unwrap_err().field, "max_angular_accel_radps2");
+        let u: Unicycle = serde_json::from_str(
+            r#"{"wheel_radius_left_m":0.05,"wheel_radius_right_m":0.05,"track_width_m":0.5,"k_left_sqrt_m":0.004,"k_right_sqrt_m":0.004}"#,
+        )
+        .unwrap();
+        assert_eq!(u.turn_limits(), unicycle().turn_limits());
+        assert_eq!(u.turn_limits(), TurnLimits { max_angular_rate_radps: 3.0, max_angular_accel_radps2: 3.2 });
+        let b = Body::FriWalk(FriWalk::default());
+        assert_eq!(b.turn_limits(), TurnLimits { max_angular_rate_radps: 1.5, max_angular_accel_radps2: 3.0 });
+    }
+
+    #[test]
+    fn the_limiter_bounds_the_rate_and_its_change() {
+        let t = TurnLimits { max_angular_rate_radps: 1.5, max_angular_accel_radps2: 3.0 };
+        let dt = 0.01;
+        // From rest towards 10 rad/s: +0.03 rad/s per 10 ms until the 1.5 rad/s cap (50 steps).
+        let mut w = 0.0;
+        for k in 1..=60 {
+            let next = t.limit_omega(w, 10.0, dt);
+            assert!((next - w).abs() <= 3.0 * dt + 1e-12 && next.abs() <= 1.5);
+            assert!((next - (0.03 * k as f64).min(1.5)).abs() < 1e-12, "step {k}: {next}");
+            w = next;
+        }
+        // A command within reach is applied exactly; a reversal is ramped, through zero.
+        assert_eq!(t.limit_omega(1.0, 1.02, dt), 1.02);
+        assert_eq!(t.limit_omega(1.0, -1.0, dt), 0.97);
+        assert_eq!(t.limit_omega(-1.5, -9.0, dt), -1.5);
+        // Chatter of +-7 rad/s every period is reduced to a wiggle of one step.
+        let mut w = 0.0;
+        for k in 0..100 {
+            let wanted = if k % 2 == 0 { 7.0 } else { -7.0 };
+            w = t.limit_omega(w, wanted, dt);
+            assert!(w.abs() <= 0.03 + 1e-12, "{w}");
+        }
+        // A longer control period allows a proportionally larger step; no time, no change.
+        assert!((t.limit_omega(0.0, 1.0, 0.05) - 0.15).abs() < 1e-12);
+        assert_eq!(t.limit_omega(0.4, 1.0, 0.0), 0.4);
+        // Infinite commands saturate; NaN stays NaN (the engine reports it as a non-finite pose).
+        assert_eq!(t.limit_omega(1.49, f64::INFINITY, dt), 1.5);
+        assert_eq!(t.limit_omega(-1.49, f64::NEG_INFINITY, dt), -1.5);
+        assert!(t.limit_omega(0.0, f64::NAN, dt).is_nan());
+        assert!(t.limit_omega(f64::NAN, 0.0, dt).is_nan());
     }
 
     #[test]

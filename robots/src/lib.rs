@@ -16,7 +16,7 @@ pub mod triggers;
 
 pub use drives::{Command, ControlInput, Drive, DriveError, DriveSpec, SpeedLimits};
 pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
-pub use kinematics::{Body, FriWalk, OdometryInput, Unicycle};
+pub use kinematics::{Body, FriWalk, OdometryInput, TurnLimits, Unicycle};
 /// The parameter error of every `validate` here; defined in `locus-sensors`, which shares it.
 pub use locus_sensors::ParamError;
 pub use locus_worlds::{Pose, wrap_angle};

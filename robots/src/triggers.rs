@@ -188,6 +188,8 @@ mod tests {
             k_left_sqrt_m: k,
             k_right_sqrt_m: k,
             encoder_ticks_per_rev: None,
+            max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+            max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
         })
     }
 

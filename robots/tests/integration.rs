@@ -105,6 +105,8 @@ fn ukf_matches_filterpy_reference() {
         k_left_sqrt_m: reference.k_sqrt_m,
         k_right_sqrt_m: reference.k_sqrt_m,
         encoder_ticks_per_rev: None,
+        max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+        max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
     });
     assert_eq!(reference.scenarios.len(), 5);
     for sc in &reference.scenarios {
@@ -178,6 +180,8 @@ fn thesis_unicycle(k: f64) -> Body {
         k_left_sqrt_m: k,
         k_right_sqrt_m: k,
         encoder_ticks_per_rev: None,
+        max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+        max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
     })
 }
 

@@ -668,6 +668,8 @@ mod tests {
             k_left_sqrt_m: 0.01,
             k_right_sqrt_m: 0.01,
             encoder_ticks_per_rev: None,
+            max_angular_rate_radps: locus_robots::kinematics::Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+            max_angular_accel_radps2: locus_robots::kinematics::Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
         });
         let input = OdometryInput::Wheels { left_m: 0.01, right_m: 0.01 };
         let c = velocity_covariance(&body, &input, 0.01);

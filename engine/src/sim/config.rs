@@ -21,7 +21,8 @@ pub struct RobotConfig {
     pub body: Body,
     /// True initial pose.
     pub start: Pose,
-    /// How it moves.
+    /// How it moves. The simulation plans it within the body's turn limits
+    /// ([`Drive::plan_within`]) and holds every command's yaw rate within them.
     pub drive: Drive,
     /// Estimators fed with the same odometry readings (common random numbers).
     pub estimators: Vec<EstimatorSpec>,

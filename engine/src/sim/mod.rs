@@ -109,6 +109,16 @@ impl Simulation {
             if let Some(j) = starts.insert(index, rc.start.position(), radius_m) {
                 return Err(EngineError::StartOverlap { index, a: infos[j].name.clone(), b: rc.name.clone() });
             }
+            // Every drive is planned within its body's turn limits here, whoever built it.
+            let turn = rc.body.turn_limits();
+            turn.validate().map_err(|e| EngineError::Config {
+                field: format!("robots[{index}].body.{}", e.field),
+                message: e.message.clone(),
+            })?;
+            let mut drive = rc.drive.clone();
+            drive
+                .plan_within(&turn)
+                .map_err(|e| EngineError::Config { field: format!("robots[{index}].drive"), message: e.to_string() })?;
             physics.add_robot(&rc.start, radius_m);
             let entity = rc.noise_entity.unwrap_or(index as u64);
             let mut init_rng = stream_for(cfg.seed, cfg.run, entity, "initial_estimate");
@@ -129,7 +139,7 @@ impl Simulation {
             let core = RobotCore::new(RobotParts {
                 name: rc.name.clone(),
                 body: rc.body.clone(),
-                drive: rc.drive.clone(),
+                drive,
                 estimators,
                 odometry_rng: stream_for(cfg.seed, cfg.run, entity, "odometry"),
                 control_rng: stream_for(cfg.seed, cfg.run, entity, "control"),
@@ -424,6 +434,7 @@ impl Simulation {
     /// encoder samples). Returns robots whose drive just finished.
     fn control(&mut self, period_ns: u64) -> Vec<usize> {
         let t_s = self.now.as_secs_f64();
+        let period_s = period_ns as f64 / 1e9;
         let poses = &self.poses;
         let work = |chunk: &mut [RobotCore], offset: usize| -> Option<()> {
             for (k, r) in chunk.iter_mut().enumerate() {
@@ -436,7 +447,8 @@ impl Simulation {
                     estimator: r.estimators.first(),
                     rng: &mut r.control_rng,
                 };
-                r.command = r.drive.control(&mut input);
+                let wanted = r.drive.control(&mut input);
+                r.apply(wanted, period_s);
                 r.just_finished = !r.finished && r.drive.is_finished(t_s);
                 r.finished |= r.just_finished;
             }

@@ -7,7 +7,7 @@ use crate::telemetry::EstimateSample;
 use crate::time::SimTime;
 use locus_robots::drives::{Command, Drive};
 use locus_robots::estimators::{Estimator, EstimatorError};
-use locus_robots::kinematics::{Body, OdometryInput};
+use locus_robots::kinematics::{Body, OdometryInput, TurnLimits};
 use locus_sensors::MeasurementModel;
 use locus_worlds::Pose;
 use nalgebra::DVector;
@@ -38,8 +38,10 @@ pub struct RobotCore {
     /// Encoder period, ns.
     pub odometry_period_ns: u64,
     pub(crate) control_period_ns: u64,
-    /// The command being applied.
+    /// The command being applied: the drive's, with its yaw rate held within `turn`.
     pub command: Command,
+    /// The body's turn limits (copied from `body` once).
+    pub(crate) turn: TurnLimits,
     pub(crate) finished: bool,
     pub(crate) just_finished: bool,
     /// Reused buffer of the log samples.
@@ -62,6 +64,7 @@ pub(crate) struct RobotParts {
 impl RobotCore {
     pub(crate) fn new(p: RobotParts) -> Self {
         let labels = p.estimators.iter().map(|e| e.label()).collect();
+        let turn = p.body.turn_limits();
         let mut r = Self {
             name: p.name,
             body: p.body,
@@ -76,12 +79,23 @@ impl RobotCore {
             odometry_period_ns: p.odometry_period_ns,
             control_period_ns: p.control_period_ns,
             command: Command { v_mps: 0.0, omega_radps: 0.0 },
+            turn,
             finished: false,
             just_finished: false,
             samples: Vec::new(),
         };
         r.samples = r.snapshot();
         r
+    }
+
+    /// The one place a drive's command reaches the body: its yaw rate is limited
+    /// ([`TurnLimits::limit_omega`]) from the command applied during the last control period
+    /// of `dt_s`, so no controller can turn the body faster, or change its turn rate faster,
+    /// than the body allows. The robot starts at rest (yaw rate 0). The forward speed is
+    /// passed as it is: bodies have no forward-acceleration limit.
+    pub(crate) fn apply(&mut self, wanted: Command, dt_s: f64) {
+        let omega_radps = self.turn.limit_omega(self.command.omega_radps, wanted.omega_radps, dt_s);
+        self.command = Command { v_mps: wanted.v_mps, omega_radps };
     }
 
     /// Labels of its estimators.
@@ -176,6 +190,8 @@ mod tests {
             k_left_sqrt_m: 0.01,
             k_right_sqrt_m: 0.01,
             encoder_ticks_per_rev: None,
+            max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+            max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
         });
         let start = Pose::new(0.0, 0.0, 0.0);
         let cov = Matrix3::from_diagonal(&Vector3::new(1e-2, 1e-2, 1e-3));
@@ -229,6 +245,20 @@ mod tests {
         assert_eq!(next, twin.encoder_sample(along_x(30), SimTime(30 * MS)).unwrap());
         assert_ne!(next, Some(first), "a fresh reading after the zero-span sample");
         assert_eq!(r.snapshot(), twin.snapshot());
+    }
+
+    #[test]
+    fn apply_limits_the_yaw_rate_and_passes_the_speed() {
+        let mut r = core();
+        // The default unicycle: 3 rad/s, 3.2 rad/s^2; at 10 ms, 0.032 rad/s per period.
+        r.apply(Command { v_mps: 1.7, omega_radps: 10.0 }, 0.01);
+        assert_eq!(r.command, Command { v_mps: 1.7, omega_radps: 0.032 });
+        for _ in 0..200 {
+            r.apply(Command { v_mps: -0.4, omega_radps: 10.0 }, 0.01);
+        }
+        assert_eq!(r.command, Command { v_mps: -0.4, omega_radps: 3.0 });
+        r.apply(Command { v_mps: 0.0, omega_radps: -3.0 }, 0.05);
+        assert!((r.command.omega_radps - 2.84).abs() < 1e-12, "{:?}", r.command);
     }
 
     #[test]

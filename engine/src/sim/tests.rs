@@ -25,6 +25,8 @@ fn unicycle(k: f64, track_width_m: f64) -> Body {
         k_left_sqrt_m: k,
         k_right_sqrt_m: k,
         encoder_ticks_per_rev: None,
+        max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+        max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
     })
 }
 
@@ -502,4 +504,44 @@ fn a_camera_with_a_reading_period_is_read_that_often() {
     assert_eq!(every.len(), 200, "a landmark is always in view: one fix per 10 ms encoder sample");
     let slow = detections(250 * MS);
     assert_eq!(slow, (0..8).map(|k| 10 * MS + k * 250 * MS).collect::<Vec<_>>(), "{slow:?}");
+}
+
+/// The control seam holds every command within the body's turn limits, from rest: a figure
+/// eight asks for 0.5 rad/s at once and flips to -0.5 rad/s at each lobe's end; the robot
+/// reaches them at the body's 3.2 rad/s^2 (0.032 rad/s per 10 ms control period), and the
+/// log samples carry the command applied, not the one asked for.
+#[test]
+fn commands_reach_the_body_within_its_turn_limits() {
+    let world = arena(10.0, 10.0);
+    let start = Pose::new(0.0, -1.0, 0.0);
+    let drive = Drive::figure_eight(&start, 1.0, 0.5).unwrap();
+    // One lobe takes 2 pi r / v = 4 pi s: run past the first flip.
+    let mut s = sim(&world, vec![robot("r", start, drive, 0.0)], cfg(14_000 * MS));
+    let mut rec = Recorder::new(Interests::NONE);
+    s.run(0, &mut rec).unwrap();
+    let omega: Vec<(f64, f64)> = rec
+        .samples(0)
+        .iter()
+        .map(|(t, c)| {
+            let Call::Sample { command, .. } = c else { unreachable!() };
+            (t.as_secs_f64(), command.1)
+        })
+        .collect();
+    let step = 3.2 * 0.01;
+    for (k, w) in omega.iter().enumerate() {
+        assert!(w.1.abs() <= 3.0, "{w:?}");
+        let prev = if k == 0 { 0.0 } else { omega[k - 1].1 };
+        assert!((w.1 - prev).abs() <= step + 1e-12, "omega {prev} -> {} at {} s", w.1, w.0);
+    }
+    // From rest: +0.032 per tick up to 0.5 (16 ticks: 0.512 is cut at 0.5).
+    assert!((omega[0].1 - step).abs() < 1e-12 && (omega[9].1 - 10.0 * step).abs() < 1e-12);
+    assert_eq!(omega[15].1, 0.5);
+    // The flip at 4 pi s is ramped: 1 rad/s takes 32 ticks, not one.
+    let flip = omega.iter().position(|w| w.0 > 4.0 * std::f64::consts::PI).expect("past the first lobe");
+    assert_eq!(omega[flip - 1].1, 0.5);
+    for k in 0..31 {
+        let want = 0.5 - (k + 1) as f64 * step;
+        assert!((omega[flip + k].1 - want).abs() < 1e-9, "{:?} at tick {k} of the flip", omega[flip + k]);
+    }
+    assert_eq!(omega[flip + 31].1, -0.5);
 }

@@ -14,7 +14,7 @@ mod replay;
 
 use crate::authority::{Authority, ControlSample};
 use crate::estimators::Estimator;
-use crate::kinematics::{arc_step, sinc};
+use crate::kinematics::{TurnLimits, arc_step, sinc};
 use locus_sensors::params::{self, ParamError};
 use locus_sensors::reference::{Field, Section, Shape, Variant};
 use locus_worlds::paths::RecordedPath;
@@ -22,7 +22,7 @@ use locus_worlds::{Pose, wrap_angle};
 use nalgebra::Matrix3;
 use path::WaypointPath;
 use rand_chacha::ChaCha8Rng;
-use replay::ReplayPath;
+use replay::{ReplayPath, Warp};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -128,6 +128,17 @@ pub enum DriveError {
         /// The previous sample's time.
         prev_s: f64,
     },
+    /// An open-loop drive turns faster than the body can.
+    #[error(
+        "turns at {needs_radps:.3} rad/s (speed_mps / radius), above the body's max_angular_rate_radps \
+         {max_radps}: lower the speed or widen the radius"
+    )]
+    TurnTooFast {
+        /// The yaw rate the drive needs, rad/s.
+        needs_radps: f64,
+        /// The body's largest yaw rate, rad/s.
+        max_radps: f64,
+    },
     /// A waypoint path turns back on itself.
     #[error(
         "waypoint {index} reverses direction (turn of {turn_deg:.2} deg): no corner arc fits; add an intermediate \
@@ -154,6 +165,10 @@ const TRACK_MIN_FREQ_RADPS: f64 = 1.0;
 /// (5%). With no margin a lag picked up at full speed could only be recovered once the profile
 /// slows down, and its sudden release there would jerk the command.
 const TRACK_SPEED_MARGIN: f64 = 0.05;
+/// Share of a body's largest yaw rate a planned reference may use (waypoint speed profiles,
+/// replay time warps). The rest is headroom for the tracking law's feedback terms, so that a
+/// robot that is off its reference in a turn at the cap can still turn back onto it.
+const PLAN_RATE_SHARE: f64 = 0.8;
 /// Length of the drawn segment of an unbounded straight drive, in seconds of travel.
 const UNBOUNDED_STRAIGHT_DRAW_S: f64 = 60.0;
 
@@ -229,12 +244,38 @@ impl FigureEight {
 pub struct Waypoints {
     path: WaypointPath,
     limits: SpeedLimits,
+    /// The turn limits the speed profile was planned within ([`Drive::plan_within`]).
+    turn: Option<TurnLimits>,
 }
 
 /// A recorded timed path, tracked in closed loop.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Replay {
     path: ReplayPath,
+    /// The slowed-down clock where the recording turns faster than the body may
+    /// ([`Drive::plan_within`]); `None`: the recording's own pace.
+    warp: Option<Warp>,
+    /// The turn limits the warp was planned within.
+    turn: Option<TurnLimits>,
+}
+
+impl Replay {
+    fn reference(&self, t_s: f64) -> Reference {
+        let Some(warp) = &self.warp else { return self.path.reference(t_s) };
+        let (tau_s, rate, rate_dot_per_s) = warp.at(t_s);
+        let r = self.path.reference(tau_s);
+        // Along the recording at `rate` of its pace: d/dt = rate * d/dtau.
+        Reference {
+            pose: r.pose,
+            v_mps: r.v_mps * rate,
+            omega_radps: r.omega_radps * rate,
+            accel_mps2: r.accel_mps2 * rate * rate + r.v_mps * rate_dot_per_s,
+        }
+    }
+
+    fn duration_s(&self) -> f64 {
+        self.warp.as_ref().map_or_else(|| self.path.duration_s(), Warp::duration_s)
+    }
 }
 
 /// A drive: open-loop manoeuvre or tracked reference (see the module documentation).
@@ -314,7 +355,11 @@ impl Drive {
         if let Some(i) = points.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
             return Err(DriveError::NonFinite { what: "waypoints", index: i });
         }
-        Ok(Self::Waypoints(Waypoints { path: WaypointPath::new(start, points, &limits, corner_radius_m)?, limits }))
+        Ok(Self::Waypoints(Waypoints {
+            path: WaypointPath::new(start, points, &limits, corner_radius_m)?,
+            limits,
+            turn: None,
+        }))
     }
 
     /// Follow the recorded `(t_s, [x_m, y_m])` samples (>= 2, finite, strictly increasing
@@ -322,13 +367,56 @@ impl Drive {
     /// C1 cubic Hermite interpolant with Catmull-Rom tangents, its heading the direction of
     /// motion; place the robot at [`Drive::start_pose`].
     pub fn replay(samples: &[(f64, [f64; 2])]) -> Result<Self, DriveError> {
-        Ok(Self::Replay(Replay { path: ReplayPath::new(samples)? }))
+        Ok(Self::Replay(Replay { path: ReplayPath::new(samples)?, warp: None, turn: None }))
     }
 
     /// [`Drive::replay`] of a recorded dataset path (e.g. a pedestrian track).
     pub fn replay_recorded(path: &RecordedPath) -> Result<Self, DriveError> {
         let samples: Vec<(f64, [f64; 2])> = path.samples.iter().map(|s| (s.t_s, [s.x_m, s.y_m])).collect();
         Self::replay(&samples)
+    }
+
+    /// Plans the drive within a body's turn limits (the engine does this for every robot it
+    /// builds; planning again with the same limits changes nothing):
+    /// - waypoints: the speed profile also keeps `v |kappa| <= 0.8 max_angular_rate_radps`,
+    ///   slowing down in curves that would need more;
+    /// - replay: where the recording turns faster than `0.8 max_angular_rate_radps`, the drive
+    ///   follows it at a reduced pace (a time warp of its clock), so the robot still
+    ///   follows the recorded path, only later;
+    /// - circle and figure eight (open loop): an error if `speed / radius` exceeds
+    ///   `max_angular_rate_radps`;
+    /// - straight and authority drives: nothing to plan (the authority law is bounded by its
+    ///   own `omega_max_radps` and, like every drive, by the engine's limiter).
+    ///
+    /// The 20 % of the yaw rate left unplanned is headroom for the tracking feedback. Yaw
+    /// acceleration is not planned: where curvature steps (a line meeting an arc, a figure
+    /// eight's lobes) the commanded yaw rate steps too, and the engine's limiter
+    /// ([`TurnLimits::limit_omega`]) ramps it at `max_angular_accel_radps2`.
+    pub fn plan_within(&mut self, turn: &TurnLimits) -> Result<(), DriveError> {
+        turn.validate()?;
+        let max = turn.max_angular_rate_radps;
+        let check = |needs_radps: f64| {
+            if needs_radps > max { Err(DriveError::TurnTooFast { needs_radps, max_radps: max }) } else { Ok(()) }
+        };
+        match self {
+            Self::Straight(_) | Self::Authority(_) => Ok(()),
+            Self::Circle(d) => check(d.omega_radps.abs()),
+            Self::FigureEight(d) => check(d.speed_mps / d.lobe_radius_m),
+            Self::Waypoints(d) => {
+                if d.turn != Some(*turn) {
+                    d.path.replan(&d.limits, Some(PLAN_RATE_SHARE * max));
+                    d.turn = Some(*turn);
+                }
+                Ok(())
+            }
+            Self::Replay(d) => {
+                if d.turn != Some(*turn) {
+                    d.warp = Warp::new(&d.path, PLAN_RATE_SHARE * max);
+                    d.turn = Some(*turn);
+                }
+                Ok(())
+            }
+        }
     }
 
     /// `"straight"`, `"circle"`, `"figure_eight"`, `"waypoints"`, `"replay"` or `"authority"`.
@@ -376,7 +464,7 @@ impl Drive {
                 }
             }
             Self::Waypoints(d) => d.path.reference(t),
-            Self::Replay(d) => d.path.reference(t),
+            Self::Replay(d) => d.reference(t),
             // No timed reference: the walker goes at its user's pace from the path's start.
             Self::Authority(d) => Reference { pose: d.path().start(), v_mps: 0.0, omega_radps: 0.0, accel_mps2: 0.0 },
         }
@@ -431,7 +519,7 @@ impl Drive {
             Self::Straight(d) => d.length_m.map(|l| l / d.speed_mps),
             Self::Circle(_) | Self::FigureEight(_) => None,
             Self::Waypoints(d) => Some(d.path.duration_s()),
-            Self::Replay(d) => Some(d.path.duration_s()),
+            Self::Replay(d) => Some(d.duration_s()),
             Self::Authority(_) => None,
         }
     }

@@ -74,8 +74,14 @@ impl WaypointPath {
         corner_radius_m: f64,
     ) -> Result<Self, DriveError> {
         let segments = smooth(start, points, corner_radius_m)?;
-        let knots = speed_profile(&segments, limits);
+        let knots = speed_profile(&segments, limits, None);
         Ok(Self { segments, knots })
+    }
+
+    /// Recomputes the speed profile under `limits` and, when given, `|v kappa| <=
+    /// max_yaw_rate_radps` on every segment.
+    pub fn replan(&mut self, limits: &SpeedLimits, max_yaw_rate_radps: Option<f64>) {
+        self.knots = speed_profile(&self.segments, limits, max_yaw_rate_radps);
     }
 }
 
@@ -209,19 +215,22 @@ impl WaypointPath {
     }
 }
 
-/// The time-optimal profile along `segments`: `v <= min(v_max, sqrt(a_lat / |kappa|))` on each
-/// segment, `|dv/dt| <= a_fwd`, at rest at both ends. Boundary speeds come from a forward and
-/// a backward pass; inside a segment `v^2(u) = min(V^2, v_a^2 + 2 a u, v_b^2 + 2 a (l - u))`
-/// is piecewise linear in `u`, so constant-acceleration pieces between its kinks are exact.
-fn speed_profile(segments: &[Segment], limits: &SpeedLimits) -> Vec<Knot> {
+/// The time-optimal profile along `segments`: `v <= min(v_max, sqrt(a_lat / |kappa|),
+/// w_max / |kappa|)` on each segment (`w_max` the yaw-rate cap, when given), `|dv/dt| <=
+/// a_fwd`, at rest at both ends. Boundary speeds come from a forward and a backward pass;
+/// inside a segment `v^2(u) = min(V^2, v_a^2 + 2 a u, v_b^2 + 2 a (l - u))` is piecewise
+/// linear in `u`, so constant-acceleration pieces between its kinks are exact.
+fn speed_profile(segments: &[Segment], limits: &SpeedLimits, max_yaw_rate_radps: Option<f64>) -> Vec<Knot> {
     let a = limits.max_forward_accel_mps2;
     let cap: Vec<f64> = segments
         .iter()
         .map(|s| {
-            if s.curvature == 0.0 {
+            let k = s.curvature.abs();
+            if k == 0.0 {
                 limits.max_speed_mps
             } else {
-                limits.max_speed_mps.min((limits.max_lateral_accel_mps2 / s.curvature.abs()).sqrt())
+                let yaw = max_yaw_rate_radps.map_or(f64::INFINITY, |w| w / k);
+                limits.max_speed_mps.min((limits.max_lateral_accel_mps2 / k).sqrt()).min(yaw)
             }
         })
         .collect();
@@ -326,6 +335,31 @@ mod tests {
         let corner = path.segments.iter().find(|s| s.curvature != 0.0).expect("has corners");
         let r = path.reference(path.knots.iter().find(|k| k.s_m >= corner.s0_m).expect("knot").t_s);
         assert!((r.v_mps - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_yaw_rate_cap_slows_the_corners_only() {
+        let points = [[10.0, 0.0], [10.0, 8.0], [2.0, 8.0], [2.0, 9.0]];
+        let mut path = WaypointPath::new(&Pose::default(), &points, &limits(), 0.5).expect("valid");
+        let free = path.clone();
+        // 0.5 m corners: sqrt(a_lat R) = 0.5 m/s turns at 1 rad/s; a 0.6 rad/s cap allows
+        // 0.3 m/s there.
+        path.replan(&limits(), Some(0.6));
+        let n = 20_000;
+        for i in 0..=n {
+            let r = path.reference(path.duration_s() * i as f64 / n as f64);
+            assert!(r.omega_radps.abs() <= 0.6 + 1e-9, "yaw rate {} at v = {}", r.omega_radps, r.v_mps);
+        }
+        let corner = path.segments.iter().find(|s| s.curvature != 0.0).expect("has corners");
+        let k = path.knots.iter().find(|k| k.s_m >= corner.s0_m).expect("knot");
+        assert!((k.v_mps - 0.3).abs() < 1e-9, "{}", k.v_mps);
+        // The straight legs still reach full speed; the walk takes longer.
+        let peak = path.knots.iter().map(|k| k.v_mps).fold(0.0, f64::max);
+        assert!((peak - 1.5).abs() < 1e-9);
+        assert!(path.duration_s() > free.duration_s());
+        // A cap the corners do not reach changes nothing.
+        path.replan(&limits(), Some(10.0));
+        assert_eq!(path, free);
     }
 
     #[test]

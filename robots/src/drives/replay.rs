@@ -152,3 +152,94 @@ impl ReplayPath {
         out
     }
 }
+
+/// Grid step of a [`Warp`] in recording time: at most this, and at least four steps per
+/// recorded interval, so that the yaw rate inside every interval is seen.
+const WARP_GRID_S: f64 = 0.005;
+/// Largest change of a [`Warp`]'s pace per second (1/s): from the recording's pace to a
+/// quarter of it in 1.5 s. A walker at 1.3 m/s slowing down for a sharp turn then brakes at
+/// about 0.65 m/s^2, a firm but ordinary deceleration, and no faster than the pace itself
+/// requires.
+const WARP_PACE_CHANGE_PER_S: f64 = 0.5;
+
+/// A time warp of a replay: the drive's clock `t` runs through the recording's clock `tau`
+/// at the pace `g = dtau/dt` in (0, 1], so the robot goes where the recording went, at `g`
+/// of its speed and yaw rate. `g <= w_max / |omega_r(tau)|` keeps the yaw rate within
+/// `w_max`; `|dg/dt| <= WARP_PACE_CHANGE_PER_S` (by forward and backward passes on `g^2`,
+/// which is then linear in `tau` between grid points, i.e. `dg/dt` constant) makes the robot
+/// slow down before a sharp turn instead of at it. Pauses stay pauses.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Warp {
+    /// Recording time since its start at each grid point, s.
+    tau_s: Vec<f64>,
+    /// Drive time at each grid point, s.
+    t_s: Vec<f64>,
+    /// Pace at each grid point.
+    pace: Vec<f64>,
+}
+
+impl Warp {
+    /// The warp keeping `path`'s yaw rate within `max_yaw_rate_radps`, or `None` when the
+    /// recording never turns faster (then its own clock is kept, bit for bit).
+    pub fn new(path: &ReplayPath, max_yaw_rate_radps: f64) -> Option<Self> {
+        let t0 = path.t[0];
+        let mut tau_s = Vec::new();
+        for w in path.t.windows(2) {
+            let steps = ((w[1] - w[0]) / WARP_GRID_S).ceil().max(4.0) as usize;
+            for j in 0..steps {
+                tau_s.push(w[0] - t0 + (w[1] - w[0]) * j as f64 / steps as f64);
+            }
+        }
+        tau_s.push(path.duration_s());
+        let point_cap: Vec<f64> = tau_s
+            .iter()
+            .map(|&tau| {
+                let w = path.reference(tau).omega_radps.abs();
+                if w > max_yaw_rate_radps { max_yaw_rate_radps / w } else { 1.0 }
+            })
+            .collect();
+        if point_cap.iter().all(|&c| c == 1.0) {
+            return None;
+        }
+        let n = tau_s.len();
+        // The pace at a grid point also respects its neighbours' caps: between grid points the
+        // pace is interpolated while the yaw rate may rise towards the next point's.
+        let mut g2: Vec<f64> = (0..n)
+            .map(|k| point_cap[k.saturating_sub(1)..(k + 2).min(n)].iter().fold(1.0f64, |a, &c| a.min(c)).powi(2))
+            .collect();
+        let two_a = 2.0 * WARP_PACE_CHANGE_PER_S;
+        for k in 1..n {
+            g2[k] = g2[k].min(g2[k - 1] + two_a * (tau_s[k] - tau_s[k - 1]));
+        }
+        for k in (0..n - 1).rev() {
+            g2[k] = g2[k].min(g2[k + 1] + two_a * (tau_s[k + 1] - tau_s[k]));
+        }
+        let pace: Vec<f64> = g2.iter().map(|g| g.sqrt()).collect();
+        let mut t_s = vec![0.0; n];
+        for k in 1..n {
+            // Constant dg/dt between grid points: dt = 2 dtau / (g_a + g_b).
+            t_s[k] = t_s[k - 1] + 2.0 * (tau_s[k] - tau_s[k - 1]) / (pace[k - 1] + pace[k]);
+        }
+        Some(Self { tau_s, t_s, pace })
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        self.t_s[self.t_s.len() - 1]
+    }
+
+    /// `(tau, pace, d pace / dt)` at drive time `t_s` (clamped to the warp: at rest after it).
+    pub fn at(&self, t_s: f64) -> (f64, f64, f64) {
+        let n = self.t_s.len();
+        if t_s >= self.duration_s() {
+            return (self.tau_s[n - 1], self.pace[n - 1], 0.0);
+        }
+        let t = t_s.max(0.0);
+        let k = self.t_s.partition_point(|&x| x <= t).saturating_sub(1).min(n - 2);
+        let (g0, g1) = (self.pace[k], self.pace[k + 1]);
+        let span = self.t_s[k + 1] - self.t_s[k];
+        let c = (g1 - g0) / span;
+        let dt = t - self.t_s[k];
+        let tau = (self.tau_s[k] + g0 * dt + 0.5 * c * dt * dt).min(self.tau_s[k + 1]);
+        (tau, g0 + c * dt, c)
+    }
+}

@@ -341,6 +341,28 @@ fn control_input_estimate_is_the_estimators_belief() {
     assert_eq!(blind.estimate(), None);
 }
 
+/// [`simulate`] with the engine's limiter between the drive and the body, starting at rest.
+fn simulate_limited(
+    drive: &mut Drive,
+    start: Pose,
+    dt: f64,
+    t_end: f64,
+    turn: &TurnLimits,
+) -> Vec<(f64, Pose, Command)> {
+    let mut pose = start;
+    let mut omega = 0.0;
+    let mut out = Vec::new();
+    for k in 0..=(t_end / dt).round() as usize {
+        let t = k as f64 * dt;
+        let wanted = drive.command(t, &pose);
+        omega = turn.limit_omega(omega, wanted.omega_radps, dt);
+        let cmd = Command { v_mps: wanted.v_mps, omega_radps: omega };
+        out.push((t, pose, cmd));
+        pose = arc_step(&pose, cmd.v_mps * dt, cmd.omega_radps * dt);
+    }
+    out
+}
+
 /// A walk at 1 m/s, sampled at 100 Hz: 3 m along +x, a quarter turn on a 0.2 m radius
 /// (5 rad/s), 3 m along +y.
 fn sharp_turn_samples() -> Vec<(f64, [f64; 2])> {
@@ -384,4 +406,120 @@ fn replay_yaw_rate_through_dense_samples_follows_the_turn_without_overshoot() {
         prev = w;
     }
     assert!((d.reference(mid).omega_radps - 5.0).abs() < 1e-6);
+}
+
+/// Distance from `p` to the polyline through `path`.
+fn distance_to(path: &[[f64; 2]], p: [f64; 2]) -> f64 {
+    path.windows(2)
+        .map(|w| {
+            let (d, e) = ([w[1][0] - w[0][0], w[1][1] - w[0][1]], [p[0] - w[0][0], p[1] - w[0][1]]);
+            let u = ((d[0] * e[0] + d[1] * e[1]) / (d[0] * d[0] + d[1] * d[1]).max(1e-18)).clamp(0.0, 1.0);
+            (e[0] - u * d[0]).hypot(e[1] - u * d[1])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+const WALKER: TurnLimits = TurnLimits { max_angular_rate_radps: 1.5, max_angular_accel_radps2: 3.0 };
+
+#[test]
+fn replay_slows_down_for_turns_sharper_than_the_body_can_take() {
+    let samples = sharp_turn_samples();
+    let free = Drive::replay(&samples).expect("valid");
+    let mut planned = free.clone();
+    planned.plan_within(&WALKER).expect("plannable");
+    let (t_free, t_planned) = (free.duration_s().expect("finite"), planned.duration_s().expect("finite"));
+    // The quarter turn takes 0.31 s at 5 rad/s and at least 1.31 s at 1.2 rad/s; braking to
+    // and from the turn's pace at 0.5 per second adds more.
+    assert!(t_planned > t_free + 1.0, "{t_free} s -> {t_planned} s");
+    // Within 80 % of the walker's rate everywhere, on the recorded path, at the recording's
+    // pace away from the turn.
+    let dense = free.planned_path();
+    let n = 4000;
+    for i in 0..=n {
+        let r = planned.reference(t_planned * i as f64 / n as f64);
+        // The pace is capped at grid points 5 ms of recording apart: in between, the yaw rate
+        // may exceed the cap by a fraction of its change over 5 ms.
+        assert!(r.omega_radps.abs() <= 0.8 * 1.5 * 1.01, "{r:?}");
+        assert!(distance_to(&dense, r.pose.position()) < 1e-3, "{r:?} is off the recorded path");
+    }
+    assert_eq!(planned.reference(0.5), free.reference(0.5));
+    assert!(
+        (planned.reference(t_planned).pose.position()[1] - free.reference(t_free).pose.position()[1]).abs() < 1e-12
+    );
+    assert!(planned.is_finished(t_planned) && !planned.is_finished(t_free));
+    // Closed loop through the limiter: the walker planned within its limits stays on the
+    // path up to the turn's entry and exit, where the limiter ramps its yaw rate at 3 rad/s^2
+    // (0.4 s to reach 1.2 rad/s; the plan bounds the rate, not its change); the unplanned one
+    // turns at 1.5 rad/s where the recording turns at 5, overshoots the turn and is swung
+    // back by the tracker.
+    let off_path = |d: &mut Drive| {
+        let t_end = d.duration_s().expect("finite") + 1.0;
+        let run = simulate_limited(d, d.start_pose(), 0.01, t_end, &WALKER);
+        for (_, _, c) in &run {
+            assert!(c.omega_radps.abs() <= 1.5);
+        }
+        run.iter().map(|(_, p, _)| distance_to(&dense, p.position())).fold(0.0, f64::max)
+    };
+    let (e_planned, e_free) = (off_path(&mut planned), off_path(&mut free.clone()));
+    assert!(e_planned < 0.05, "planned walk leaves the path by {e_planned} m");
+    assert!(e_free > 4.0 * e_planned, "unplanned walk leaves the path by {e_free} m");
+    // Planning again with the same limits changes nothing.
+    let again = {
+        let mut d = planned.clone();
+        d.plan_within(&WALKER).expect("plannable");
+        d
+    };
+    assert_eq!(again, planned);
+}
+
+#[test]
+fn replay_within_the_limits_keeps_its_clock() {
+    // The 3 m circle at 1 m/s turns at 1/3 rad/s.
+    let free = Drive::replay(&circle_samples()).expect("valid");
+    let mut planned = free.clone();
+    planned.plan_within(&WALKER).expect("plannable");
+    assert_eq!(planned.duration_s(), free.duration_s());
+    for i in 0..=200 {
+        let t = i as f64 * 0.1;
+        assert_eq!(planned.reference(t), free.reference(t));
+    }
+}
+
+#[test]
+fn waypoints_plan_their_corners_within_the_rate() {
+    let start = Pose::new(0.0, 0.0, 0.0);
+    let free = warehouse(&start);
+    let slow = TurnLimits { max_angular_rate_radps: 0.5, max_angular_accel_radps2: 3.0 };
+    let mut planned = free.clone();
+    planned.plan_within(&slow).expect("plannable");
+    let t = planned.duration_s().expect("finite");
+    assert!(t > free.duration_s().expect("finite"));
+    let worst = (0..=10_000).map(|i| planned.reference(t * i as f64 / 1e4).omega_radps.abs()).fold(0.0, f64::max);
+    assert!(worst <= 0.8 * 0.5 + 1e-9, "reference turns at {worst} rad/s");
+    let mut again = planned.clone();
+    again.plan_within(&slow).expect("plannable");
+    assert_eq!(again, planned);
+    // Planned for the default unicycle (3 rad/s), the 0.5 m corners at 0.5 m/s (1 rad/s)
+    // are within reach: the profile does not change.
+    let mut fast = free.clone();
+    fast.plan_within(&TurnLimits { max_angular_rate_radps: 3.0, max_angular_accel_radps2: 3.2 }).expect("plannable");
+    assert_eq!(fast.duration_s(), free.duration_s());
+}
+
+#[test]
+fn open_loop_turns_beyond_the_body_are_rejected() {
+    let start = Pose::default();
+    let mut c = Drive::circle(&start, 0.5, 1.0, true).expect("valid");
+    let err = c.plan_within(&WALKER).unwrap_err();
+    assert_eq!(err, DriveError::TurnTooFast { needs_radps: 2.0, max_radps: 1.5 });
+    assert!(err.to_string().contains("turns at 2.000 rad/s") && err.to_string().contains("1.5"), "{err}");
+    let mut e = Drive::figure_eight(&start, 1.0, 2.0).expect("valid");
+    assert!(matches!(e.plan_within(&WALKER), Err(DriveError::TurnTooFast { .. })));
+    let mut ok = Drive::figure_eight(&start, 1.0, 1.5).expect("valid");
+    assert_eq!(ok.plan_within(&WALKER), Ok(()));
+    let bad = TurnLimits { max_angular_rate_radps: f64::NAN, max_angular_accel_radps2: 3.0 };
+    assert!(matches!(
+        Drive::straight(&start, 1.0, None).unwrap().plan_within(&bad),
+        Err(DriveError::InvalidParameter(_))
+    ));
 }

@@ -12,6 +12,8 @@ fn unicycle() -> Body {
         k_left_sqrt_m: 0.004,
         k_right_sqrt_m: 0.004,
         encoder_ticks_per_rev: None,
+        max_angular_rate_radps: Unicycle::DEFAULT_MAX_ANGULAR_RATE_RADPS,
+        max_angular_accel_radps2: Unicycle::DEFAULT_MAX_ANGULAR_ACCEL_RADPS2,
     })
 }
 

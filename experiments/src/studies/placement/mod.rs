@@ -165,31 +165,28 @@ fn odometry_period_ns(fw: &FriWalk) -> u64 {
     SimTime::from_secs_f64(fw.odometry_period_s).map_or(u64::MAX, SimTime::as_nanos)
 }
 
-/// Resamples a recorded path at the platform's period (linear interpolation), so clause
-/// generation and the odometry model use the same `t_s`.
-fn resample(path: &RecordedPath, dt_s: f64) -> RecordedPath {
+/// Resamples a recorded path at the platform's period, so clause generation and the odometry
+/// model use the same `t_s`. The samples are taken on the C1 interpolant the replay drive
+/// follows ([`Drive::replay_recorded`]), not on the polyline through the observations: at
+/// 100 Hz, samples of the polyline of 0.4 s EWAP observations hold the heading for 0.4 s and
+/// then turn it within one interval, and the replay of such samples commanded yaw-rate
+/// spikes of up to 200 rad/s at every observation.
+fn resample(path: &RecordedPath, dt_s: f64) -> std::result::Result<RecordedPath, String> {
     let s = &path.samples;
     if s.len() < 2 {
-        return path.clone();
+        return Ok(path.clone());
     }
-    let (t0, t1) = (s[0].t_s, s[s.len() - 1].t_s);
-    let n = ((t1 - t0) / dt_s).floor() as usize;
-    let mut out = Vec::with_capacity(n + 1);
-    let mut j = 0;
-    for k in 0..=n {
-        let t = t0 + k as f64 * dt_s;
-        while j + 2 < s.len() && s[j + 1].t_s <= t {
-            j += 1;
-        }
-        let (a, b) = (s[j], s[j + 1]);
-        let w = ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0);
-        out.push(locus_worlds::paths::PathSample {
-            t_s: t,
-            x_m: a.x_m + w * (b.x_m - a.x_m),
-            y_m: a.y_m + w * (b.y_m - a.y_m),
-        });
-    }
-    RecordedPath { id: path.id, samples: out }
+    let drive = Drive::replay_recorded(path).map_err(|e| format!("recorded path {}: {e}", path.id))?;
+    let t0 = s[0].t_s;
+    let n = ((s[s.len() - 1].t_s - t0) / dt_s).floor() as usize;
+    let out = (0..=n)
+        .map(|k| {
+            let t = k as f64 * dt_s;
+            let p = drive.reference(t).pose;
+            locus_worlds::paths::PathSample { t_s: t0 + t, x_m: p.x_m, y_m: p.y_m }
+        })
+        .collect();
+    Ok(RecordedPath { id: path.id, samples: out })
 }
 
 impl Placement {
@@ -211,8 +208,13 @@ impl Placement {
         let located = |field: &str, m: String| -> Error { prepared.loaded.locate(InputError::field(field, m)).into() };
         let (paths, mut validation) = match &params.paths {
             PathSet::Recorded { train } => {
-                let all: Vec<RecordedPath> =
-                    prepared.recorded.iter().filter(|p| p.samples.len() >= 2).map(|p| resample(p, dt_s)).collect();
+                let all: Vec<RecordedPath> = prepared
+                    .recorded
+                    .iter()
+                    .filter(|p| p.samples.len() >= 2)
+                    .map(|p| resample(p, dt_s))
+                    .collect::<std::result::Result<_, _>>()
+                    .map_err(|m| located("study.paths", m))?;
                 if all.is_empty() {
                     return Err(located("study.paths", "the dataset has no path with two samples or more".into()));
                 }
@@ -414,8 +416,12 @@ impl Placement {
         let poses = pathgen::sample_poses(path);
         let Some(start) = poses.first().copied() else { return Ok(None) };
         let Body::FriWalk(fw) = &self.params.body else { return Ok(None) };
-        let drive =
-            Drive::replay_recorded(path).map_err(|e| Error::Run(format!("validation path {}: {e}", path.id)))?;
+        // Planned here (the engine would plan it too) for its duration: where the walker
+        // slows down for turns sharper than it can take, the walk lasts longer.
+        let drive = Drive::replay_recorded(path)
+            .and_then(|mut d| d.plan_within(&self.params.body.turn_limits()).map(|()| d))
+            .map_err(|e| Error::Run(format!("validation path {}: {e}", path.id)))?;
+        let walk_s = drive.duration_s().unwrap_or_else(|| path.duration_s());
         let n = self.params.camera.covariance.matrix();
         let period_ns = odometry_period_ns(fw);
         let use_rgbd = self.plan.configs[self.plan.chosen.0].rgbd;
@@ -439,7 +445,7 @@ impl Placement {
                 ..Sensors::default()
             },
         };
-        let duration_ns = ((path.duration_s() + 1.0) * 1e9) as u64;
+        let duration_ns = ((walk_s + 1.0) * 1e9) as u64;
         let cfg = SimConfig {
             seed: prepared.experiment.seed,
             run: run as u64,
