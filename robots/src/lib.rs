@@ -15,7 +15,7 @@ pub mod metrics;
 pub mod triggers;
 
 pub use drives::{Command, ControlInput, Drive, DriveError, DriveSpec, SpeedLimits};
-pub use estimators::{Estimator, EstimatorError, EstimatorSpec, UpdateOutcome};
+pub use estimators::{Estimator, EstimatorError, EstimatorSpec, Repairs, UpdateOutcome};
 pub use kinematics::{Body, FriWalk, OdometryInput, Unicycle};
 /// The parameter error of every `validate` here; defined in `locus-sensors`, which shares it.
 pub use locus_sensors::ParamError;

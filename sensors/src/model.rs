@@ -80,6 +80,11 @@ impl MeasurementModel for PoseFix {
         r[2] = wrap_angle(r[2]);
         r
     }
+    /// The heading as the direction of the weighted resultant `R = sum w (cos, sin)`, or of
+    /// `-R` when `R` points away from the first point (the UKF's centre point): with a
+    /// negative centre weight and a heading variance above ~1 rad^2, `R` reverses and its
+    /// direction lies half a turn from every point (see the UKF's state mean, which does the
+    /// same). Below that, as in any useful filter, `R` is used as it is.
     fn mean(&self, points: &[DVector<f64>], weights: &[f64]) -> DVector<f64> {
         let (mut x, mut y, mut s, mut c) = (0.0, 0.0, 0.0, 0.0);
         for (p, w) in points.iter().zip(weights) {
@@ -87,6 +92,11 @@ impl MeasurementModel for PoseFix {
             y += w * p[1];
             s += w * p[2].sin();
             c += w * p[2].cos();
+        }
+        if let Some(first) = points.first()
+            && s * first[2].sin() + c * first[2].cos() < 0.0
+        {
+            (s, c) = (-s, -c);
         }
         DVector::from_vec(vec![x, y, s.atan2(c)])
     }
@@ -170,6 +180,23 @@ impl InPlaceModel for RangeToPoints {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The UKF's weights for a 3-D state (alpha 0.1): with sigma points +-0.3 rad about the
+    /// centre (heading variance 3 rad^2) the weighted resultant of the headings reverses; the
+    /// mean heading stays with the points. A narrow spread gives the plain circular mean.
+    #[test]
+    fn pose_fix_mean_heading_stays_with_the_points() {
+        let (w0, w) = (-99.0, 100.0 / 6.0);
+        let weights = [w0, w, w, w, w, w, w];
+        let fix = PoseFix { covariance: nalgebra::Matrix3::identity() };
+        for (centre, spread) in [(3.0, 0.3), (-3.1, 0.3), (1.0, 0.3), (3.0, 0.01)] {
+            let headings = [0.0, 0.0, 0.0, spread, 0.0, 0.0, -spread];
+            let points: Vec<DVector<f64>> =
+                headings.iter().map(|d| DVector::from_vec(vec![1.0, 2.0, wrap_angle(centre + d)])).collect();
+            let m = fix.mean(&points, &weights);
+            assert!(wrap_angle(m[2] - centre).abs() < 1e-9, "centre {centre}, spread {spread}: {}", m[2]);
+        }
+    }
 
     #[test]
     fn range_jacobian_matches_finite_difference() {

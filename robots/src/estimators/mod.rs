@@ -3,9 +3,20 @@
 //! of thesis 4.1.3 (dead reckoning with covariance propagation (4.4), reset on pose fixes).
 //!
 //! All three share one interface through the [`Estimator`] enum (static dispatch). Every step
-//! is transactional: when a step fails (non-finite result, covariance no longer positive
-//! semi-definite, singular innovation covariance) it returns an [`EstimatorError`] and leaves
-//! the estimate as it was, so a NaN never leaks into the state.
+//! is transactional: when a step fails (an invalid input, a non-finite result, a covariance or
+//! innovation covariance beyond repair) it returns an [`EstimatorError`] and leaves the
+//! estimate as it was, so a NaN never leaks into the state.
+//!
+//! Numerics. After every predict and update the new covariance is symmetrised (exactly
+//! symmetric by construction) and checked to be positive semi-definite to 1e-9 of each
+//! variance (`is_psd`: its correlation matrix, a 3x3 `L D L^T`). A covariance that fails is
+//! not an error but projected back (eigenvalues of the correlation matrix clipped to 1e-9),
+//! and an innovation covariance `S` that is not positive definite has its predicted part
+//! `S - R` projected the same way; both are counted per estimator ([`Estimator::repairs`],
+//! [`Repairs`]) for the run's report. Neither happens in a well-posed filter: the property
+//! test `robots/tests/numerics.rs` (10^7 steps of abuse) finds them only for measurements
+//! more precise than 1e-8 against a far wider prior, and for the UKF with a heading variance
+//! above 1 rad^2.
 
 mod ukf;
 
@@ -198,17 +209,80 @@ pub enum EstimatorError {
     },
 }
 
-/// Relative tolerance of the positive semi-definiteness checks: rounding in a 3x3 update is
-/// ~1e-16 of the largest variance, so only a real loss of definiteness trips 1e-9.
-const PSD_RELATIVE_TOL: f64 = 1e-9;
+/// Tolerance of the positive semi-definiteness checks, relative to each variance: a
+/// covariance passes when its correlation matrix `D^-1/2 P D^-1/2` (`D = diag P`) has no
+/// eigenvalue below `-PSD_RELATIVE_TOL`. Relative to each variance rather than to the largest
+/// one: a filter that knows its position to 1e-6 m^2 and its heading to 1 rad^2 must not pass
+/// a position block that is indefinite by 1e-9 m^2, which a tolerance on the largest variance
+/// would accept (and the next update's `S = H P H^T + R` with a tiny `R` would then fail).
+pub(crate) const PSD_RELATIVE_TOL: f64 = 1e-9;
+
+/// Smallest eigenvalue, in correlation space, that a repair leaves: far enough above the
+/// check's `-PSD_RELATIVE_TOL` that rounding in the reconstruction cannot fail it again, small
+/// enough to change nothing a metric can see.
+const REPAIR_FLOOR: f64 = 1e-9;
+
+/// How often an estimator's numerics needed a repair (see [`Estimator::repairs`]). Counted
+/// for each step that kept its result: a refused step (an [`EstimatorError`]) counts nothing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Repairs {
+    /// Steps whose new covariance `P` was not positive semi-definite (to
+    /// `PSD_RELATIVE_TOL` = 1e-9 of each variance) and was projected back: its correlation
+    /// matrix's eigenvalues clipped to 1e-9. Rounding in the UKF's `P - K S K^T` after a
+    /// measurement far more precise than the prior, and the UKF's negative centre weight when
+    /// the sigma points of a very uncertain heading fan out along an arc.
+    pub covariance: u64,
+    /// Updates whose innovation covariance `S` was not positive definite: its predicted part
+    /// `S - R` was projected onto the positive semi-definite matrices (in correlation space,
+    /// eigenvalues clipped to 1e-9) before the gain, so `S >= R` again.
+    pub innovation: u64,
+}
+
+impl Repairs {
+    /// Both kinds together.
+    pub fn total(&self) -> u64 {
+        self.covariance + self.innovation
+    }
+}
 
 /// Returns `(p + p^T) / 2`.
 pub(crate) fn symmetrise(p: &Matrix3<f64>) -> Matrix3<f64> {
     (p + p.transpose()) * 0.5
 }
 
-/// Checks that `p` is finite, symmetric and positive semi-definite (all principal minors >= 0
-/// up to [`PSD_RELATIVE_TOL`]; cheap enough for the predict hot path).
+/// True when the finite, symmetric `p` is positive semi-definite to [`PSD_RELATIVE_TOL`] of
+/// each variance: no negative variance, zero covariances on a zero variance, and the
+/// correlation matrix `C` plus `PSD_RELATIVE_TOL * I` positive definite (its `L D L^T`
+/// pivots positive). A dozen flops and three square roots: cheap enough for every step.
+pub(crate) fn is_psd(p: &Matrix3<f64>) -> bool {
+    let mut inv_sd = [0.0; 3];
+    for i in 0..3 {
+        let d = p[(i, i)];
+        if d.is_nan() || d < 0.0 {
+            return false;
+        }
+        if d > 0.0 {
+            inv_sd[i] = 1.0 / d.sqrt();
+        } else if (0..3).any(|j| p[(i, j)] != 0.0) {
+            return false;
+        }
+    }
+    let c = |i: usize, j: usize| p[(i, j)] * inv_sd[i] * inv_sd[j];
+    let t = PSD_RELATIVE_TOL;
+    let d0 = c(0, 0) + t;
+    let (l10, l20) = (c(1, 0) / d0, c(2, 0) / d0);
+    let d1 = c(1, 1) + t - l10 * c(1, 0);
+    // NaN fails too.
+    if d1.is_nan() || d1 <= 0.0 {
+        return false;
+    }
+    let e21 = c(2, 1) - l20 * c(1, 0);
+    let d2 = c(2, 2) + t - l20 * c(2, 0) - e21 * e21 / d1;
+    d2 > 0.0
+}
+
+/// Checks that `p` (a given covariance: a start, a reset, a pose fix) is finite, symmetric to
+/// [`PSD_RELATIVE_TOL`] of its largest variance and positive semi-definite ([`is_psd`]).
 pub(crate) fn check_covariance(
     p: &Matrix3<f64>,
     stage: &'static str,
@@ -218,21 +292,93 @@ pub(crate) fn check_covariance(
         return Err(EstimatorError::NonFinite { stage, filter });
     }
     let scale = p[(0, 0)].abs().max(p[(1, 1)].abs()).max(p[(2, 2)].abs());
-    let tol = PSD_RELATIVE_TOL * scale;
     let asym = (p[(0, 1)] - p[(1, 0)]).abs().max((p[(0, 2)] - p[(2, 0)]).abs()).max((p[(1, 2)] - p[(2, 1)]).abs());
-    let minors_ok = p[(0, 0)] >= -tol
-        && p[(1, 1)] >= -tol
-        && p[(2, 2)] >= -tol
-        && p[(0, 0)] * p[(1, 1)] - p[(0, 1)] * p[(1, 0)] >= -tol * scale
-        && p[(0, 0)] * p[(2, 2)] - p[(0, 2)] * p[(2, 0)] >= -tol * scale
-        && p[(1, 1)] * p[(2, 2)] - p[(1, 2)] * p[(2, 1)] >= -tol * scale
-        && p.determinant() >= -tol * scale * scale;
-    if asym <= tol && minors_ok {
+    let sym = symmetrise(p);
+    if asym <= PSD_RELATIVE_TOL * scale && is_psd(&sym) {
         Ok(())
     } else {
-        let min_eigenvalue = symmetrise(p).symmetric_eigenvalues().min();
-        Err(EstimatorError::NonPsdCovariance { stage, min_eigenvalue })
+        Err(EstimatorError::NonPsdCovariance { stage, min_eigenvalue: sym.symmetric_eigenvalues().min() })
     }
+}
+
+/// Admits `p`, the symmetrised covariance a step computed: as it is when it is positive
+/// semi-definite ([`is_psd`]), else projected back ([`project_psd`]) and counted in
+/// `repairs`. Refused (and nothing counted) when it is not finite or cannot be repaired.
+pub(crate) fn admit_covariance(
+    p: Matrix3<f64>,
+    stage: &'static str,
+    filter: &'static str,
+    repairs: &mut Repairs,
+) -> Result<Matrix3<f64>, EstimatorError> {
+    if !p.iter().all(|v| v.is_finite()) {
+        return Err(EstimatorError::NonFinite { stage, filter });
+    }
+    if is_psd(&p) {
+        return Ok(p);
+    }
+    match project_psd(&p) {
+        Some(q) if is_psd(&q) => {
+            repairs.covariance += 1;
+            Ok(q)
+        }
+        _ => Err(EstimatorError::NonPsdCovariance { stage, min_eigenvalue: p.symmetric_eigenvalues().min() }),
+    }
+}
+
+/// The symmetric `p` made positive semi-definite in correlation space: with `s_i =
+/// sqrt(|p_ii|)`, the eigenvalues of `C = p_ij / (s_i s_j)` are clipped to [`REPAIR_FLOOR`]
+/// and `s_i s_j C'_ij` returned (symmetrised). Scaling by each variance first keeps a tiny
+/// variance tiny (clipping `p` itself would lift it to a floor set by the largest one); a
+/// negative variance keeps its magnitude as its scale. An axis whose variance is exactly zero
+/// keeps zero covariances. `None` if the result is not finite.
+fn project_psd(p: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let sd = Vector3::from_fn(|i, _| p[(i, i)].abs().sqrt());
+    let c = Matrix3::from_fn(|i, j| if sd[i] > 0.0 && sd[j] > 0.0 { p[(i, j)] / (sd[i] * sd[j]) } else { 0.0 });
+    let eig = symmetrise(&c).symmetric_eigen();
+    let clipped = eig.eigenvalues.map(|l| l.max(REPAIR_FLOOR));
+    let c = eig.eigenvectors * Matrix3::from_diagonal(&clipped) * eig.eigenvectors.transpose();
+    let q = symmetrise(&Matrix3::from_fn(|i, j| c[(i, j)] * sd[i] * sd[j]));
+    q.iter().all(|v| v.is_finite()).then_some(q)
+}
+
+/// The innovation covariance `s` (symmetric, `m x m`, not positive definite) repaired: its
+/// predicted part `Pzz = s - r` projected onto the positive semi-definite matrices in the
+/// correlation space of `S` (scales `sqrt(|Pzz_ii| + r_ii)`, eigenvalues clipped to
+/// [`REPAIR_FLOOR`]), then `r` added back, so that `S >= R` as in exact arithmetic (the
+/// filter never trusts a measurement beyond its noise). Scaling by `S`'s diagonal rather than
+/// `Pzz`'s keeps a component whose predicted variance is rounding noise (a perfectly known
+/// direction) from blowing up the correlations. The two UKF update paths and the EKF share it
+/// (bit-identical results on either path). `None` when nothing positive definite comes out
+/// (e.g. zero prior and zero noise along a measured direction).
+pub(crate) fn repair_innovation(s: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let m = s.nrows();
+    let pzz = s - r;
+    let sd = DVector::from_fn(m, |i, _| (pzz[(i, i)].abs() + r[(i, i)].max(0.0)).sqrt());
+    let c = DMatrix::from_fn(m, m, |i, j| if sd[i] > 0.0 && sd[j] > 0.0 { pzz[(i, j)] / (sd[i] * sd[j]) } else { 0.0 });
+    let c = (&c + c.transpose()) * 0.5;
+    let eig = c.symmetric_eigen();
+    let clipped = eig.eigenvalues.map(|l| l.max(REPAIR_FLOOR));
+    let c = &eig.eigenvectors * DMatrix::from_diagonal(&clipped) * eig.eigenvectors.transpose();
+    let fixed = DMatrix::from_fn(m, m, |i, j| c[(i, j)] * sd[i] * sd[j]) + r;
+    let fixed = (&fixed + fixed.transpose()) * 0.5;
+    (fixed.iter().all(|v| v.is_finite()) && nalgebra::Cholesky::new(fixed.clone()).is_some()).then_some(fixed)
+}
+
+/// The Cholesky factor of the symmetric innovation covariance `s`, repairing `s` first
+/// ([`repair_innovation`], counted in `repairs`) when it is not positive definite. Returns
+/// the factor and the `S` it factors.
+fn factor_innovation(
+    s: DMatrix<f64>,
+    r: &DMatrix<f64>,
+    repairs: &mut Repairs,
+) -> Result<(nalgebra::Cholesky<f64, nalgebra::Dyn>, DMatrix<f64>), EstimatorError> {
+    if let Some(chol) = nalgebra::Cholesky::new(s.clone()) {
+        return Ok((chol, s));
+    }
+    let fixed = repair_innovation(&s, r).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
+    let chol = nalgebra::Cholesky::new(fixed.clone()).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
+    repairs.innovation += 1;
+    Ok((chol, fixed))
 }
 
 fn check_pose(pose: &Pose, stage: &'static str) -> Result<(), EstimatorError> {
@@ -284,13 +430,32 @@ pub(crate) fn check_measurement(
 struct Belief {
     x: Vector3<f64>,
     p: Matrix3<f64>,
+    /// Repairs so far (kept across resets).
+    repairs: Repairs,
 }
 
 impl Belief {
     fn new(pose: &Pose, cov: &Matrix3<f64>, stage: &'static str, filter: &'static str) -> Result<Self, EstimatorError> {
         check_pose(pose, stage)?;
         check_covariance(cov, stage, filter)?;
-        Ok(Self { x: Pose::new(pose.x_m, pose.y_m, pose.theta_rad).to_vector(), p: symmetrise(cov) })
+        Ok(Self {
+            x: Pose::new(pose.x_m, pose.y_m, pose.theta_rad).to_vector(),
+            p: symmetrise(cov),
+            repairs: Repairs::default(),
+        })
+    }
+
+    /// Replaces the estimate, keeping the repair counts.
+    fn reset(
+        &mut self,
+        pose: &Pose,
+        cov: &Matrix3<f64>,
+        stage: &'static str,
+        filter: &'static str,
+    ) -> Result<(), EstimatorError> {
+        let repairs = self.repairs;
+        *self = Self { repairs, ..Self::new(pose, cov, stage, filter)? };
+        Ok(())
     }
 
     /// Mean through `G`, covariance by (4.4).
@@ -303,9 +468,10 @@ impl Belief {
         if !next.is_finite() {
             return Err(EstimatorError::NonFinite { stage: "predict", filter });
         }
-        check_covariance(&p, "predict", filter)?;
+        let mut repairs = self.repairs;
+        self.p = admit_covariance(p, "predict", filter, &mut repairs)?;
         self.x = next.to_vector();
-        self.p = p;
+        self.repairs = repairs;
         Ok(())
     }
 }
@@ -332,7 +498,8 @@ impl Ekf {
         let hp = &hj * &p;
         let s = &hp * hj.transpose() + &r;
         let s = (&s + s.transpose()) * 0.5;
-        let chol = nalgebra::Cholesky::new(s).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
+        let mut repairs = self.belief.repairs;
+        let (chol, _) = factor_innovation(s, &r, &mut repairs)?;
         // K = P H^T S^-1, computed as (S^-1 H P)^T.
         let k = chol.solve(&hp).transpose();
         let y = model.residual(z, &h);
@@ -347,8 +514,8 @@ impl Ekf {
         if !x_new.iter().all(|v| v.is_finite()) || !nis.is_finite() {
             return Err(EstimatorError::NonFinite { stage: "update", filter: "ekf" });
         }
-        check_covariance(&p_new, "update", "ekf")?;
-        self.belief = Belief { x: x_new, p: p_new };
+        let p_new = admit_covariance(p_new, "update", "ekf", &mut repairs)?;
+        self.belief = Belief { x: x_new, p: p_new, repairs };
         Ok(UpdateOutcome::Fused { nis })
     }
 }
@@ -370,7 +537,7 @@ impl Nbe {
             return Err(EstimatorError::DimensionMismatch { what: "z", expected: 3, got: z.len() });
         }
         let pose = Pose::new(z[0], z[1], z[2]);
-        self.belief = Belief::new(&pose, &n, "update", "nbe")?;
+        self.belief.reset(&pose, &n, "update", "nbe")?;
         Ok(UpdateOutcome::Reset)
     }
 }
@@ -454,11 +621,20 @@ impl Estimator {
         }
     }
 
+    /// How often its numerics needed a repair so far (see [`Repairs`]); kept across resets.
+    pub fn repairs(&self) -> Repairs {
+        match self {
+            Self::Ekf(f) => f.belief.repairs,
+            Self::Nbe(f) => f.belief.repairs,
+            Self::Ukf(f) => f.repairs(),
+        }
+    }
+
     /// Replaces the estimate (e.g. a re-initialisation); the estimator keeps its parameters.
     pub fn reset(&mut self, pose: &Pose, cov: &Matrix3<f64>) -> Result<(), EstimatorError> {
         match self {
-            Self::Ekf(f) => f.belief = Belief::new(pose, cov, "reset", "ekf")?,
-            Self::Nbe(f) => f.belief = Belief::new(pose, cov, "reset", "nbe")?,
+            Self::Ekf(f) => f.belief.reset(pose, cov, "reset", "ekf")?,
+            Self::Nbe(f) => f.belief.reset(pose, cov, "reset", "nbe")?,
             Self::Ukf(f) => f.reset(pose, cov)?,
         }
         Ok(())

@@ -361,3 +361,149 @@ fn ukf_stack_update_equals_the_allocating_path_bitwise() {
     }
     assert!(fused > 2500, "only {fused} fused");
 }
+
+/// `is_psd` against the smallest eigenvalue of the correlation matrix, on random symmetric
+/// matrices around the boundary (and on badly scaled ones, where a tolerance relative to the
+/// largest variance would pass an indefinite block of the small ones).
+#[test]
+fn psd_check_is_relative_to_each_variance() {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut seen = [0; 2];
+    for _ in 0..20_000 {
+        let scales = Vector3::from_fn(|_, _| 10f64.powf(-12.0 + 14.0 * rng.random::<f64>()));
+        let g = Matrix3::from_fn(|_, _| rng.random::<f64>() - 0.5);
+        // Eigenvalues of the correlation part from -1e-7 to 1: both sides of -1e-9.
+        let l = Vector3::from_fn(|_, _| 10f64.powf(-10.0 + 10.0 * rng.random::<f64>()));
+        let shift = -1e-7 * rng.random::<f64>();
+        let q = g.qr().q();
+        let c = q * Matrix3::from_diagonal(&l.map(|v| v + shift)) * q.transpose();
+        let p = symmetrise(&Matrix3::from_fn(|i, j| c[(i, j)] * (scales[i] * scales[j]).sqrt()));
+        let d = p.diagonal().map(|v| 1.0 / v.abs().sqrt());
+        let min = Matrix3::from_fn(|i, j| p[(i, j)] * d[i] * d[j]).symmetric_eigenvalues().min();
+        // Away from the boundary (by more than rounding), the check must agree.
+        if min > -0.9e-9 && p.diagonal().iter().all(|v| *v > 0.0) {
+            assert!(is_psd(&p), "{p:?}: min {min:e}");
+            seen[0] += 1;
+        } else if min < -1.1e-9 {
+            assert!(!is_psd(&p), "{p:?}: min {min:e}");
+            seen[1] += 1;
+        }
+    }
+    assert!(seen[0] > 1000 && seen[1] > 1000, "{seen:?}");
+    // Position known to 1e-20 m^2 but indefinite by 1e-13 there, heading 1e-3 rad^2: the old
+    // tolerance (1e-9 of the largest variance) passed it, and S = H P H^T + R then failed.
+    let p = Matrix3::new(1e-20, 1e-13, 0.0, 1e-13, 1e-20, 0.0, 0.0, 0.0, 1e-3);
+    assert!(!is_psd(&p));
+    // Zero variances are fine with zero covariances, not with others.
+    assert!(is_psd(&Matrix3::zeros()));
+    assert!(is_psd(&Matrix3::from_diagonal(&Vector3::new(0.0, 1.0, 0.0))));
+    assert!(!is_psd(&Matrix3::new(0.0, 1e-30, 0.0, 1e-30, 1.0, 0.0, 0.0, 0.0, 1.0)));
+    assert!(!is_psd(&Matrix3::from_diagonal(&Vector3::new(1.0, -1e-300, 1.0))));
+}
+
+#[test]
+fn admitting_a_covariance_repairs_only_what_fails_and_counts_it() {
+    let mut repairs = Repairs::default();
+    // A PSD covariance comes back bit for bit, uncounted.
+    let p = cov0();
+    assert_eq!(admit_covariance(p, "predict", "ekf", &mut repairs).expect("PSD"), p);
+    assert_eq!(repairs, Repairs::default());
+    // An indefinite one is projected in correlation space: variances keep their scale.
+    let bad = Matrix3::new(1e-20, 1e-13, 0.0, 1e-13, 1e-20, 0.0, 0.0, 0.0, 1e-3);
+    let fixed = admit_covariance(bad, "update", "ukf", &mut repairs).expect("repairable");
+    assert_eq!(repairs, Repairs { covariance: 1, innovation: 0 });
+    assert!(is_psd(&fixed) && fixed == fixed.transpose(), "{fixed:?}");
+    assert!(fixed[(0, 0)] > 0.0 && fixed[(0, 0)] < 1e-12, "{fixed:?}");
+    assert!((fixed[(2, 2)] - 1e-3).abs() < 1e-12, "{fixed:?}");
+    // A non-finite one is refused and not counted.
+    let mut nan = cov0();
+    nan[(1, 1)] = f64::NAN;
+    let err = admit_covariance(nan, "predict", "ekf", &mut repairs).unwrap_err();
+    assert!(matches!(err, EstimatorError::NonFinite { .. }), "{err}");
+    assert_eq!(repairs.total(), 1);
+}
+
+/// Seven ranges 1.8e-12 m^2 precise, 3 km from the origin, against a prior whose position
+/// block is 95 % correlated (a case the property test `robots/tests/numerics.rs` found): the
+/// UKF's `P - K S K^T` is indefinite by rounding. Before, the step was refused (and the run
+/// ended); now it is repaired, counted, and the same on both update paths.
+#[test]
+fn an_indefinite_ukf_update_is_repaired_and_counted_on_both_paths() {
+    let p0 = Matrix3::new(
+        0.24974206113415043,
+        0.3408970146424423,
+        0.0002558805454622192,
+        0.3408970146424423,
+        0.5129021272939323,
+        -0.0011329412787352035,
+        0.0002558805454622192,
+        -0.0011329412787352035,
+        0.0019641120279463124,
+    );
+    let pose = Pose::new(-2901.311426491295, -6650.515502291569, 0.9070422203333496);
+    let ranges = RangeToPoints {
+        points: vec![
+            [-2901.023185567742, -6650.435672334057],
+            [-2900.4188572886947, -6647.178324688359],
+            [-2903.1424737660473, -6653.117871709994],
+            [-2902.581609102998, -6648.43225359087],
+            [-2903.4738029342006, -6650.070967567865],
+            [-2900.305001066889, -6648.250872799235],
+            [-2901.949389279324, -6653.702051060472],
+        ],
+        variances_m2: vec![1.8364133235487594e-12; 7],
+    };
+    let z = DVector::from_vec(vec![
+        0.3381195849620855,
+        3.584298029522106,
+        3.086610122989297,
+        2.579692340711513,
+        2.273193098589074,
+        2.596428243832607,
+        3.1170771880453936,
+    ]);
+    let mut a = Estimator::new(&EstimatorSpec::ukf_default(), &pose, &p0).expect("valid");
+    let mut b = a.clone();
+    a.update(&ranges, &z).expect("repaired, not refused");
+    b.update(&AllocatingRanges(ranges.clone()), &z).expect("repaired, not refused");
+    assert_eq!(a.repairs(), Repairs { covariance: 1, innovation: 0 });
+    assert_eq!(bits(&a), bits(&b));
+    assert_eq!(a.repairs(), b.repairs());
+    let p = a.covariance();
+    assert!(is_psd(&p) && p == p.transpose(), "{p:?}");
+    // The fix made the position precise; the repair did not undo that.
+    assert!(p[(0, 0)] < 1e-10 && p[(1, 1)] < 1e-10, "{p:?}");
+}
+
+/// With a heading variance of 3 rad^2 the UKF's weighted resultant of the sigma points'
+/// headings reverses (negative centre weight): FilterPy's circular mean then lands half a turn
+/// away, and the covariance goes hugely indefinite. The mean stays with the points.
+#[test]
+fn the_ukf_mean_heading_does_not_flip_with_a_wide_heading_belief() {
+    let p0 = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 3.0));
+    for theta in [0.3, PI, -PI + 1e-9, 2.0] {
+        let mut ukf = Estimator::new(&EstimatorSpec::ukf_default(), &Pose::new(1.0, 2.0, theta), &p0).expect("valid");
+        ukf.predict(&unicycle(), &OdometryInput::Wheels { left_m: 0.0, right_m: 0.0 }).expect("ok");
+        assert!(wrap_angle(ukf.pose().theta_rad - theta).abs() < 1e-9, "{theta}: {:?}", ukf.pose());
+        assert!((ukf.covariance()[(2, 2)] - 3.0).abs() < 1e-6, "{:?}", ukf.covariance());
+        assert_eq!(ukf.repairs(), Repairs::default());
+    }
+}
+
+#[test]
+fn an_indefinite_innovation_covariance_is_repaired_to_at_least_the_noise() {
+    let r = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-6, 2e-6]));
+    let s = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]) + &r;
+    assert!(nalgebra::Cholesky::new(s.clone()).is_none());
+    let fixed = repair_innovation(&s, &r).expect("repairable");
+    assert!(nalgebra::Cholesky::new(fixed.clone()).is_some());
+    assert_eq!(fixed, fixed.transpose());
+    // S >= R: the filter never trusts the measurement beyond its noise.
+    assert!((&fixed - &r).symmetric_eigenvalues().min() > -1e-12, "{fixed}");
+    // The positive part of S - R (eigenvalue 3 along (1, 1)) is kept.
+    assert!((fixed[(0, 1)] - 1.5).abs() < 1e-6, "{fixed}");
+    // Zero prediction and zero noise along a direction: nothing to repair it to.
+    let zero = DMatrix::zeros(2, 2);
+    assert!(repair_innovation(&zero, &zero).is_none());
+}

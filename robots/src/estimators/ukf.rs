@@ -4,8 +4,8 @@
 //! replay of `tests/data/filterpy_ukf.json` agrees to 1e-9.
 
 use super::{
-    EstimatorError, EstimatorSpec, UpdateOutcome, check_covariance, check_measurement, check_odometry, check_pose,
-    symmetrise,
+    EstimatorError, EstimatorSpec, Repairs, UpdateOutcome, admit_covariance, check_covariance, check_measurement,
+    check_odometry, check_pose, factor_innovation, repair_innovation, symmetrise,
 };
 use crate::kinematics::{Body, OdometryInput};
 use locus_sensors::{InPlaceModel, MeasurementModel};
@@ -36,6 +36,11 @@ const STACK_DIM: usize = 8;
 ///   `model.residual` and wrapped state residuals, `K = Pxz S^-1`, `x += K (z - zp)`,
 ///   `P -= K S K^T`, then symmetrised. After an update the propagated points are stale, so
 ///   a second update before the next predict always redraws.
+/// - Beyond FilterPy, which raises where these would fail: a predicted or updated `P` that is
+///   not positive semi-definite, and an `S` that is not positive definite, are repaired and
+///   counted (see the module docs); the circular mean keeps to the side of the sigma points
+///   when the negative centre weight reverses the resultant (heading variance above ~1 rad^2,
+///   see `circular_mean`). In any run where FilterPy succeeds the results are the same.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Ukf {
     x: Vector3<f64>,
@@ -50,6 +55,8 @@ pub struct Ukf {
     spread: f64,
     /// Sigma points after the last predict, while still valid for an update.
     propagated: Option<[Vector3<f64>; NS]>,
+    /// Repairs so far (kept across resets).
+    repairs: Repairs,
 }
 
 impl Ukf {
@@ -83,6 +90,7 @@ impl Ukf {
             wc,
             spread: n + lambda,
             propagated: None,
+            repairs: Repairs::default(),
         })
     }
 
@@ -114,6 +122,10 @@ impl Ukf {
         self.p
     }
 
+    pub(super) fn repairs(&self) -> Repairs {
+        self.repairs
+    }
+
     pub(super) fn reset(&mut self, pose: &Pose, cov: &Matrix3<f64>) -> Result<(), EstimatorError> {
         check_pose(pose, "reset")?;
         check_covariance(cov, "reset", "ukf")?;
@@ -141,9 +153,10 @@ impl Ukf {
         if !x.iter().all(|v| v.is_finite()) {
             return Err(EstimatorError::NonFinite { stage: "predict", filter: "ukf" });
         }
-        check_covariance(&p, "predict", "ukf")?;
+        let mut repairs = self.repairs;
+        self.p = admit_covariance(p, "predict", "ukf", &mut repairs)?;
         self.x = x;
-        self.p = p;
+        self.repairs = repairs;
         self.propagated = Some(sigmas);
         Ok(())
     }
@@ -195,9 +208,10 @@ impl Ukf {
                 }
             }
         }
-        let s = s_acc + r;
+        let s = s_acc + &r;
         let s = (&s + s.transpose()) * 0.5;
-        let chol = nalgebra::Cholesky::new(s.clone()).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
+        let mut repairs = self.repairs;
+        let (chol, s) = factor_innovation(s, &r, &mut repairs)?;
         // K = Pxz S^-1 = (S^-1 Pxz^T)^T (S symmetric).
         let k = chol.solve(&pxz.transpose()).transpose();
         let y = model.residual(z, &zp);
@@ -210,9 +224,9 @@ impl Ukf {
         if !x.iter().all(|v| v.is_finite()) || !nis.is_finite() {
             return Err(EstimatorError::NonFinite { stage: "update", filter: "ukf" });
         }
-        check_covariance(&p, "update", "ukf")?;
+        self.p = admit_covariance(p, "update", "ukf", &mut repairs)?;
         self.x = x;
-        self.p = p;
+        self.repairs = repairs;
         self.propagated = None;
         Ok(UpdateOutcome::Fused { nis })
     }
@@ -272,10 +286,21 @@ impl Ukf {
         for (acc, r) in s_acc.as_flattened_mut().iter_mut().zip(r.as_flattened()) {
             *acc += r;
         }
-        let s: [[f64; M]; M] = std::array::from_fn(|b| std::array::from_fn(|a| (s_acc[b][a] + s_acc[a][b]) * 0.5));
+        let mut s: [[f64; M]; M] = std::array::from_fn(|b| std::array::from_fn(|a| (s_acc[b][a] + s_acc[a][b]) * 0.5));
         let mut l = s;
+        let mut repairs = self.repairs;
         if !cholesky_in_place(&mut l) {
-            return Err(EstimatorError::SingularInnovation { stage: "update" });
+            // The allocating path's repair, on the same matrices (rare: no need to be fast).
+            let s_dyn = DMatrix::from_fn(M, M, |a, b| s[b][a]);
+            let r_dyn = DMatrix::from_fn(M, M, |a, b| r[b][a]);
+            let fixed =
+                repair_innovation(&s_dyn, &r_dyn).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
+            s = std::array::from_fn(|b| std::array::from_fn(|a| fixed[(a, b)]));
+            l = s;
+            if !cholesky_in_place(&mut l) {
+                return Err(EstimatorError::SingularInnovation { stage: "update" });
+            }
+            repairs.innovation += 1;
         }
         // K = Pxz S^-1: row i of K solves S k_i = (row i of Pxz).
         let mut k = pxz;
@@ -299,9 +324,9 @@ impl Ukf {
         if !x.iter().all(|v| v.is_finite()) || !nis.is_finite() {
             return Err(EstimatorError::NonFinite { stage: "update", filter: "ukf" });
         }
-        check_covariance(&p, "update", "ukf")?;
+        self.p = admit_covariance(p, "update", "ukf", &mut repairs)?;
         self.x = x;
-        self.p = p;
+        self.repairs = repairs;
         self.propagated = None;
         Ok(UpdateOutcome::Fused { nis })
     }
@@ -406,7 +431,17 @@ fn add_weighted_outer(acc: &mut Matrix3<f64>, w: f64, r: &Vector3<f64>) {
     }
 }
 
-/// Weighted mean of poses, the heading as a circular mean (FilterPy `x_mean_fn`).
+/// Weighted mean of poses, the heading as a circular mean (FilterPy `x_mean_fn`):
+/// `atan2(sum Wm sin, sum Wm cos)`, the direction of the weighted resultant `R`.
+///
+/// With the negative centre weight, `R` points *away* from the points once the heading
+/// variance exceeds about 1 rad^2 (`sum Wm cos(theta_k - theta_0)` is `1 - P_theta/2` to
+/// second order): the mean then lands half a turn from every sigma point, every heading
+/// residual is ~pi, the covariance goes hugely indefinite and the estimate runs away. When
+/// `R` points away from the centre point (`R . u(theta_0) < 0`), the mean is the direction
+/// of `-R` instead: the same axis, on the side of the points. FilterPy takes `R` as it is
+/// (and then fails in the next Cholesky); with a heading variance below ~1 rad^2, as in any
+/// useful filter, the two agree bit for bit.
 fn circular_mean(points: &[Vector3<f64>; NS], wm: &[f64; NS]) -> Vector3<f64> {
     let (mut x, mut y, mut sin_sum, mut cos_sum) = (0.0, 0.0, 0.0, 0.0);
     for (s, &w) in points.iter().zip(wm) {
@@ -414,6 +449,10 @@ fn circular_mean(points: &[Vector3<f64>; NS], wm: &[f64; NS]) -> Vector3<f64> {
         y += s[1] * w;
         sin_sum += s[2].sin() * w;
         cos_sum += s[2].cos() * w;
+    }
+    let centre = points[0][2];
+    if sin_sum * centre.sin() + cos_sum * centre.cos() < 0.0 {
+        (sin_sum, cos_sum) = (-sin_sum, -cos_sum);
     }
     Vector3::new(x, y, sin_sum.atan2(cos_sum))
 }
