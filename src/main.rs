@@ -328,6 +328,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     }
     report_files(&out, &outcome.files);
+    let n = outcome.numerics;
+    if n.covariance_repairs > 0 || n.rejected_estimator_steps > 0 {
+        // Not an error (the run finished), but its estimates met their numerical limits.
+        eprintln!(
+            "note: the estimators repaired {} covariance(s) that were not positive definite and skipped {} step(s) \
+             they could not compute (summary.json: covariance_repairs, rejected_estimator_steps)",
+            n.covariance_repairs, n.rejected_estimator_steps
+        );
+    }
     Ok(())
 }
 

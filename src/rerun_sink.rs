@@ -22,7 +22,7 @@
 //! | `plots/<robot>/<label>/guarantee_probability` | Scalars: `Pr[‖e_xy‖ < lambda]` (thesis 6.13), first estimator only, when a radius is set | each sample |
 //! | `plots/<robot>/uwb/ranges_fused` | Scalars (points): ranges a UWB round delivered | per round |
 //! | `plots/<robot>/command/{v_mps,omega_radps}` | Scalars: the commanded speeds | each sample |
-//! | `events` | TextLog: contacts, finishes, ranging requests, rounds that delivered nothing | per event |
+//! | `events` | TextLog: contacts, finishes, ranging requests, rounds that delivered nothing, covariance repairs and skipped estimator steps | per event |
 //!
 //! Adding a sensor event (a landmark detection, ...) is one new arm in
 //! [`RerunSink::log_event`]: it gets the robot's [`RobotTrack`] (name, colour, last
@@ -204,6 +204,8 @@ struct RobotTrack {
     command_v: EntityPath,
     command_omega: EntityPath,
     estimators: Vec<EstimatorTrack>,
+    /// The estimators' labels, in [`RobotInfo::estimators`] order.
+    estimator_labels: Vec<String>,
     trail: Trail,
     /// The last logged true position, where events are marked.
     last_position: Option<[f32; 2]>,
@@ -591,6 +593,26 @@ impl RerunSink {
                 }
                 return track.refresh_reads(rec, t, true);
             }
+            EventKind::CovarianceRepaired { estimator, covariance, innovation } => EventNote {
+                robot: *robot,
+                level: TextLogLevel::WARN,
+                text: format!(
+                    "{}: {} repaired a covariance that was not positive semi-definite ({covariance} P, {innovation} S)",
+                    name(*robot),
+                    state.estimator_label(*robot, *estimator)
+                ),
+                marker: None,
+            },
+            EventKind::EstimatorStepRejected { estimator, reason } => EventNote {
+                robot: *robot,
+                level: TextLogLevel::ERROR,
+                text: format!(
+                    "{}: {} skipped a step, its estimate unchanged: {reason}",
+                    name(*robot),
+                    state.estimator_label(*robot, *estimator)
+                ),
+                marker: None,
+            },
             // Kinds added by new processes show up here once they have a presentation.
             _ => return Ok(()),
         };
@@ -719,6 +741,14 @@ impl RunState {
             None => format!("robot #{i}"),
         }
     }
+
+    /// Robot `i`'s estimator `k`, by label.
+    fn estimator_label(&self, i: usize, k: usize) -> String {
+        match self.robots.get(i).and_then(Option::as_ref).and_then(|t| t.estimator_labels.get(k)) {
+            Some(label) => label.clone(),
+            None => format!("estimator #{k}"),
+        }
+    }
 }
 
 impl RobotTrack {
@@ -738,6 +768,7 @@ impl RobotTrack {
             command_v: path_of(&["plots", &info.name, "command", "v_mps"]),
             command_omega: path_of(&["plots", &info.name, "command", "omega_radps"]),
             estimators: Vec::new(),
+            estimator_labels: info.estimators.clone(),
             trail: Trail::default(),
             last_position: None,
             markers: Vec::new(),

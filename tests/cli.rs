@@ -418,6 +418,31 @@ fn outputs_are_identical_for_any_thread_count_and_for_merged_shards() {
     assert_eq!(runs, ["0", "1", "2", "3", "4", "5"]);
 }
 
+/// Ranges of variance 1e-20 m^2 push the UKF past what double precision holds: the run
+/// finishes (it used to end with exit 1), summary.json counts the covariance repairs, stderr
+/// says so, and shards carry the counts into the merged summary.
+#[test]
+fn covariance_repairs_are_counted_not_fatal() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let d = |n: &str| tmp.path().join(n);
+    let f = "tests/data/precise_ranges.ron";
+    let out = exec_ok(root(), &["run", f, "--out", s(&d("whole"))]);
+    let whole = summary(&d("whole"));
+    let repairs = whole["covariance_repairs"].as_u64().expect("a count");
+    assert!(repairs > 0, "no repair: the fixture no longer tests one");
+    assert_eq!(whole["rejected_estimator_steps"], 0);
+    assert!(text(&out.stderr).contains(&format!("repaired {repairs} covariance")), "{}", text(&out.stderr));
+    for i in 0..2 {
+        exec_ok(root(), &["run", f, "--shard", &format!("{i}/2"), "--out", s(&d(&format!("s{i}")))]);
+    }
+    exec_ok(root(), &["merge", s(&d("s0")), s(&d("s1")), "--out", s(&d("merged"))]);
+    assert_eq!(summary(&d("merged")), whole);
+    // A well-posed experiment needs none.
+    exec_ok(root(), &["run", "tests/data/two_robots.ron", "--quick", "--out", s(&d("clean"))]);
+    let clean = summary(&d("clean"));
+    assert_eq!((&clean["covariance_repairs"], &clean["rejected_estimator_steps"]), (&0.into(), &0.into()));
+}
+
 #[test]
 fn a_different_seed_gives_a_different_summary() {
     let tmp = tempfile::tempdir().expect("temp dir");

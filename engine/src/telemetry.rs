@@ -127,6 +127,26 @@ pub enum EventKind {
         /// the worst case of the error, as the thesis collects it (Fig. 6.5).
         before: Vec<EstimateSample>,
     },
+    /// An estimator's step kept its result with a repaired covariance (see
+    /// [`locus_robots::Repairs`]): it came out not positive semi-definite and was projected
+    /// back. Counted in [`crate::RunReport::numerics`] whether or not a sink listens.
+    CovarianceRepaired {
+        /// The estimator (index in [`RobotInfo::estimators`]).
+        estimator: usize,
+        /// Predicted or updated covariances `P` repaired in the step.
+        covariance: u64,
+        /// Innovation covariances `S` repaired in the step.
+        innovation: u64,
+    },
+    /// An estimator refused a step for a numerical reason (a non-finite result, a covariance
+    /// beyond repair): the step was skipped and its estimate kept. Counted in
+    /// [`crate::RunReport::numerics`].
+    EstimatorStepRejected {
+        /// The estimator (index in [`RobotInfo::estimators`]).
+        estimator: usize,
+        /// Why, as the estimator said.
+        reason: String,
+    },
 }
 
 impl EventKind {
@@ -140,6 +160,8 @@ impl EventKind {
             EventKind::LandmarkDetected { .. } => EventMask::LANDMARK_DETECTED,
             EventKind::RangingDone { .. } => EventMask::RANGING_DONE,
             EventKind::TagRead { .. } => EventMask::TAG_READ,
+            EventKind::CovarianceRepaired { .. } => EventMask::COVARIANCE_REPAIRED,
+            EventKind::EstimatorStepRejected { .. } => EventMask::ESTIMATOR_STEP_REJECTED,
         }
     }
 }
@@ -167,6 +189,10 @@ impl EventMask {
     pub const RANGING_DONE: Self = Self(1 << 5);
     /// [`EventKind::TagRead`].
     pub const TAG_READ: Self = Self(1 << 6);
+    /// [`EventKind::CovarianceRepaired`].
+    pub const COVARIANCE_REPAIRED: Self = Self(1 << 7);
+    /// [`EventKind::EstimatorStepRejected`].
+    pub const ESTIMATOR_STEP_REJECTED: Self = Self(1 << 8);
 
     /// Both sets.
     pub const fn union(self, other: Self) -> Self {
@@ -175,6 +201,10 @@ impl EventMask {
     /// Whether every kind of `other` is in this set.
     pub const fn contains(self, other: Self) -> bool {
         self.0 & other.0 == other.0
+    }
+    /// Whether some kind of `other` is in this set.
+    pub const fn intersects(self, other: Self) -> bool {
+        self.0 & other.0 != 0
     }
 }
 
@@ -308,6 +338,9 @@ mod tests {
             EventKind::Ranging { anchor: 1, anchor_position: [0.0, 0.0], tag_position: [1.0, 2.0], range_m: None },
             EventKind::LandmarkDetected { landmark: 7, truth, before: Vec::new() },
             EventKind::RangingDone { requested: SimTime(5), asked: 4, ranges: 0, truth, before: Vec::new() },
+            EventKind::TagRead { tag: 2, tag_position: [1.0, 0.0], antenna_position: [0.0, 0.0], range_m: Some(3.0) },
+            EventKind::CovarianceRepaired { estimator: 1, covariance: 1, innovation: 0 },
+            EventKind::EstimatorStepRejected { estimator: 0, reason: "update: ...".into() },
         ]
     }
 

@@ -4,7 +4,7 @@ use crate::error::{Error, InputError, Result};
 use crate::output::{self, fmt_f64};
 use crate::schema::{LoadedExperiment, Overrides};
 use crate::setup::Prepared;
-use crate::studies::{Report, Study, StudyTask};
+use crate::studies::{Numerics, Report, Study, StudyTask};
 use crate::traces::TraceSink;
 use locus_engine::{NullSink, Sink};
 use serde::{Deserialize, Serialize};
@@ -67,6 +67,9 @@ pub struct Outcome {
     pub files: Vec<PathBuf>,
     /// The runs computed.
     pub runs: std::ops::Range<usize>,
+    /// The estimators' numerics over those runs (what `summary.json` reports, for a shard
+    /// its share).
+    pub numerics: Numerics,
 }
 
 /// The shard file: the study's plan and every run record of one shard, enough for `locus
@@ -89,8 +92,8 @@ struct ShardFile<P, R> {
     records: Vec<R>,
 }
 
-// 2: shard files carry the study's plan.
-const SHARD_FORMAT: &str = "locus-shard-2";
+// 2: shard files carry the study's plan. 3: run records carry the estimators' numerics.
+const SHARD_FORMAT: &str = "locus-shard-3";
 /// Name of the shard file inside a shard's output directory.
 pub const SHARD_FILE: &str = "shard.json";
 
@@ -134,6 +137,7 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
     let total = prepared.experiment.runs;
     let range = opts.shard.map(|s| s.runs(total)).unwrap_or(0..total);
     let records = compute(study, prepared, range.clone(), out_dir, &mut opts)?;
+    let numerics = records.iter().map(S::numerics).sum();
     let mut files = Vec::new();
     if let Some(shard) = opts.shard {
         let file = ShardFile {
@@ -156,12 +160,12 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
         files.push(PathBuf::from(SHARD_FILE));
     } else {
         let report = study.report(prepared, &records)?;
-        files.extend(write_report(prepared, out_dir, report)?);
+        files.extend(write_report(prepared, out_dir, report, numerics)?);
     }
     if opts.trace || opts.tum {
         files.push(PathBuf::from("traces"));
     }
-    Ok(Outcome { files, runs: range })
+    Ok(Outcome { files, runs: range, numerics })
 }
 
 /// Runs `range` on `opts.threads` workers; records come back in run order whatever the
@@ -258,10 +262,14 @@ struct Summary<'a> {
     runs: usize,
     study: &'a str,
     quick: bool,
+    /// Covariances the estimators repaired over all runs ([`Numerics`]).
+    covariance_repairs: u64,
+    /// Estimator steps refused for a numerical reason and skipped, over all runs.
+    rejected_estimator_steps: u64,
     metrics: serde_json::Value,
 }
 
-fn write_report(prepared: &Prepared, out_dir: &Path, report: Report) -> Result<Vec<PathBuf>> {
+fn write_report(prepared: &Prepared, out_dir: &Path, report: Report, numerics: Numerics) -> Result<Vec<PathBuf>> {
     let e = &prepared.experiment;
     let summary = Summary {
         experiment: &e.name,
@@ -269,6 +277,8 @@ fn write_report(prepared: &Prepared, out_dir: &Path, report: Report) -> Result<V
         runs: e.runs,
         study: e.study.name(),
         quick: prepared.quick,
+        covariance_repairs: numerics.covariance_repairs,
+        rejected_estimator_steps: numerics.rejected_estimator_steps,
         metrics: report.metrics,
     };
     let mut text =
@@ -404,7 +414,8 @@ fn merge_study<S: Study>(
     let out = out_dir.map(Path::to_path_buf).unwrap_or_else(|| default_out_dir(&prepared.experiment.name));
     output::remove_stale_temporaries(&out)?;
     let report = study.report(prepared, &records)?;
-    let files = write_report(prepared, &out, report)?;
+    let numerics = records.iter().map(S::numerics).sum();
+    let files = write_report(prepared, &out, report, numerics)?;
     Ok((out, files))
 }
 

@@ -40,6 +40,11 @@ impl TraceSink {
         self.csv || self.tum
     }
 
+    /// Robot `robot`'s estimator `k`, by label.
+    fn label(&self, robot: usize, k: usize) -> String {
+        self.robots.get(robot).and_then(|r| r.estimators.get(k)).cloned().unwrap_or_else(|| format!("estimator{k}"))
+    }
+
     /// Writes this run's files under `out_dir/traces/`.
     pub fn write(&self, out_dir: &Path, run: usize) -> Result<()> {
         if !self.active() {
@@ -69,9 +74,16 @@ impl Sink for TraceSink {
     fn interests(&self) -> Interests {
         // Events go into the CSV traces only; single exchanges are summarised per round.
         let events = if self.csv {
-            [EventMask::CONTACT, EventMask::DRIVE_FINISHED, EventMask::RANGING_REQUESTED, EventMask::RANGING_DONE]
-                .into_iter()
-                .fold(EventMask::LANDMARK_DETECTED, EventMask::union)
+            [
+                EventMask::CONTACT,
+                EventMask::DRIVE_FINISHED,
+                EventMask::RANGING_REQUESTED,
+                EventMask::RANGING_DONE,
+                EventMask::COVARIANCE_REPAIRED,
+                EventMask::ESTIMATOR_STEP_REJECTED,
+            ]
+            .into_iter()
+            .fold(EventMask::LANDMARK_DETECTED, EventMask::union)
         } else {
             EventMask::NONE
         };
@@ -165,6 +177,12 @@ impl Sink for TraceSink {
             EventKind::RangingRequested => format!("uwb_request@{ts}"),
             EventKind::RangingDone { asked, ranges, .. } => format!("uwb_fused:{ranges}/{asked}@{ts}"),
             EventKind::LandmarkDetected { landmark, .. } => format!("landmark:{landmark}@{ts}"),
+            EventKind::CovarianceRepaired { estimator, .. } => {
+                format!("covariance_repaired:{}@{ts}", self.label(event.robot, *estimator))
+            }
+            EventKind::EstimatorStepRejected { estimator, .. } => {
+                format!("estimator_step_rejected:{}@{ts}", self.label(event.robot, *estimator))
+            }
             // Single exchanges are summarised by the round's `uwb_fused` entry; kinds added
             // later are not traced until they have a column format.
             _ => return,

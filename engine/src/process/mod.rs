@@ -221,7 +221,9 @@ impl<E> Context<'_, E> {
     ) -> Result<Option<Vec<crate::EstimateSample>>, EngineError> {
         let (t, pose, snapshot) = (self.now, self.poses[robot], self.interests.wants(report));
         let r = &mut self.robots[robot];
-        r.fuse(pose, t, model, z, snapshot).map_err(|f| estimator_error(r, t, f))
+        let before = r.fuse(pose, t, model, z, snapshot).map_err(|f| estimator_error(r, t, f))?;
+        r.send_numerics_events(robot, t, self.sink, self.interests);
+        Ok(before)
     }
 }
 

@@ -4,6 +4,7 @@
 use crate::process::Sensors;
 use crate::process::uwb::RadioConfig;
 use crate::sim::Simulation;
+use crate::sim::robot::EstimatorNumerics;
 use crate::time::SimTime;
 use locus_robots::drives::Drive;
 use locus_robots::estimators::{EstimatorError, EstimatorSpec};
@@ -250,4 +251,20 @@ pub struct RunReport {
     pub physics_ticks: u64,
     /// Contacts that started, per robot.
     pub contacts: Vec<u64>,
+    /// Per robot, per estimator (in [`crate::RobotInfo::estimators`] order): covariance
+    /// repairs and steps refused for a numerical reason (see [`crate::sim::robot`]). All
+    /// zero in a well-posed run.
+    pub numerics: Vec<Vec<EstimatorNumerics>>,
+}
+
+impl RunReport {
+    /// Covariance repairs of every estimator of every robot.
+    pub fn covariance_repairs(&self) -> u64 {
+        self.numerics.iter().flatten().map(EstimatorNumerics::covariance_repairs).sum()
+    }
+
+    /// Steps refused for a numerical reason (and skipped), over every estimator of every robot.
+    pub fn rejected_estimator_steps(&self) -> u64 {
+        self.numerics.iter().flatten().map(|n| n.rejected_steps).sum()
+    }
 }

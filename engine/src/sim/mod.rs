@@ -18,7 +18,7 @@ use crate::process::uwb::RadioReport;
 use crate::process::{CoreRefs, EncoderPass, ProcessEvent, Processes, RobotSetup};
 use crate::queue::{EventQueue, Phase};
 use crate::rng::stream_for;
-use crate::telemetry::{EventKind, Interests, RobotInfo, RobotSample, SimEvent, Sink};
+use crate::telemetry::{EventKind, EventMask, Interests, RobotInfo, RobotSample, SimEvent, Sink};
 use crate::time::SimTime;
 use config::{EngineError, RobotConfig, RunReport, SimConfig, SimulationBuilder};
 use locus_robots::drives::ControlInput;
@@ -54,6 +54,8 @@ pub struct Simulation {
     processes: Processes,
     /// The run's sink's interests, asked when the run begins.
     interests: Interests,
+    /// The sink wants numerics events (robots collect them during their passes).
+    report_numerics: bool,
     now: SimTime,
     events: u64,
     physics_ticks: u64,
@@ -167,6 +169,7 @@ impl Simulation {
             queue: EventQueue::new(),
             processes,
             interests: Interests::NONE,
+            report_numerics: false,
             now: SimTime::ZERO,
             events: 0,
             physics_ticks: 0,
@@ -257,6 +260,13 @@ impl Simulation {
         if !self.started {
             self.started = true;
             self.interests = sink.interests();
+            // Numerics events are collected in the (parallel) per-robot passes and sent after
+            // them, only when a sink wants them.
+            let numerics = EventMask::COVARIANCE_REPAIRED.union(EventMask::ESTIMATOR_STEP_REJECTED);
+            self.report_numerics = self.interests.events.intersects(numerics);
+            for r in &mut self.robots {
+                r.report_numerics = self.report_numerics;
+            }
             if self.interests.planned_paths {
                 let infos: Vec<RobotInfo> = self
                     .infos
@@ -288,6 +298,7 @@ impl Simulation {
             events: self.events,
             physics_ticks: self.physics_ticks,
             contacts: self.contacts.clone(),
+            numerics: self.robots.iter().map(RobotCore::numerics).collect(),
         }
     }
 
@@ -337,6 +348,11 @@ impl Simulation {
                 self.processes.on_encoder_sample(&mut pass)?;
                 let (processes, mut core) = self.core_refs(sink);
                 processes.after_encoder_sample(&mut core)?;
+                if self.report_numerics {
+                    for (i, r) in self.robots.iter_mut().enumerate() {
+                        r.send_numerics_events(i, t, sink, self.interests);
+                    }
+                }
                 self.queue.push(t.plus_nanos(period_ns), Phase::Sensor, Ev::Odometry { period_ns });
             }
             Ev::Control { period_ns } => {

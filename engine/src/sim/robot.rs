@@ -1,12 +1,23 @@
 //! One robot's core state in a run: body, drive, estimators and the odometry clock. Sensor
 //! processes keep their own per-robot state; they reach a robot's estimators only through
 //! [`RobotCore::fuse`] and [`RobotCore::bring_to`].
+//!
+//! Numerical trouble is not a run failure. An estimator repairs a covariance that stops being
+//! positive semi-definite itself (and counts it, [`locus_robots::Repairs`]); a step it still
+//! refuses for a numerical reason (a non-finite result, a covariance or innovation
+//! covariance beyond repair: see [`is_numerical`]) is skipped here, the estimate kept as it
+//! was, and counted per estimator ([`EstimatorNumerics::rejected_steps`]). Both reach the
+//! run's [`crate::RunReport`] and, when a sink asks, the events
+//! [`EventKind::CovarianceRepaired`] and [`EventKind::EstimatorStepRejected`]. An invalid
+//! input (a non-finite odometry reading or measurement, a model of the wrong size) still
+//! ends the run: the simulation itself produced it, which is a bug to see, not a filter's
+//! limit to count.
 
 use crate::rng::ChaCha8Rng;
-use crate::telemetry::EstimateSample;
+use crate::telemetry::{EstimateSample, EventKind, Interests, SimEvent, Sink};
 use crate::time::SimTime;
 use locus_robots::drives::{Command, Drive};
-use locus_robots::estimators::{Estimator, EstimatorError};
+use locus_robots::estimators::{Estimator, EstimatorError, Repairs};
 use locus_robots::kinematics::{Body, OdometryInput};
 use locus_sensors::MeasurementModel;
 use locus_worlds::Pose;
@@ -15,6 +26,35 @@ use nalgebra::DVector;
 /// An estimator failure inside a per-robot pass: the estimator's label and the error. The
 /// core turns it into [`crate::EngineError::Estimator`] with the robot's name and the time.
 pub type EstimatorFailure = (String, EstimatorError);
+
+/// How one estimator's numerics fared in a run (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EstimatorNumerics {
+    /// Covariances it repaired (predicted or updated `P`, innovation `S`).
+    pub repairs: Repairs,
+    /// Steps it refused for a numerical reason, skipped with the estimate kept.
+    pub rejected_steps: u64,
+}
+
+impl EstimatorNumerics {
+    /// Repairs of either kind.
+    pub fn covariance_repairs(&self) -> u64 {
+        self.repairs.total()
+    }
+}
+
+/// True for the refusals that are a filter's numerical limits (skipped and counted), false
+/// for those that mean the simulation fed it garbage (the run ends): see the module docs.
+pub fn is_numerical(e: &EstimatorError) -> bool {
+    match e {
+        EstimatorError::NonFinite { .. }
+        | EstimatorError::NonPsdCovariance { .. }
+        | EstimatorError::SingularInnovation { .. } => true,
+        EstimatorError::InvalidSpec(_)
+        | EstimatorError::InvalidInput { .. }
+        | EstimatorError::DimensionMismatch { .. } => false,
+    }
+}
 
 /// A robot in a run.
 pub struct RobotCore {
@@ -44,6 +84,13 @@ pub struct RobotCore {
     pub(crate) just_finished: bool,
     /// Reused buffer of the log samples.
     pub(crate) samples: Vec<EstimateSample>,
+    /// Per estimator: steps refused for a numerical reason and skipped.
+    rejected_steps: Vec<u64>,
+    /// Collect [`EventKind::CovarianceRepaired`] / [`EventKind::EstimatorStepRejected`] in
+    /// `numerics_events` (only when a sink wants them).
+    pub(crate) report_numerics: bool,
+    /// Those events since the core last sent them, in the order they happened.
+    pub(crate) numerics_events: Vec<EventKind>,
 }
 
 /// What a robot is built from (see [`crate::RobotConfig`]).
@@ -62,6 +109,7 @@ pub(crate) struct RobotParts {
 impl RobotCore {
     pub(crate) fn new(p: RobotParts) -> Self {
         let labels = p.estimators.iter().map(|e| e.label()).collect();
+        let rejected_steps = vec![0; p.estimators.len()];
         let mut r = Self {
             name: p.name,
             body: p.body,
@@ -79,6 +127,9 @@ impl RobotCore {
             finished: false,
             just_finished: false,
             samples: Vec::new(),
+            rejected_steps,
+            report_numerics: false,
+            numerics_events: Vec::new(),
         };
         r.samples = r.snapshot();
         r
@@ -94,6 +145,25 @@ impl RobotCore {
         self.estimators.iter().map(|e| EstimateSample { pose: e.pose(), covariance: e.covariance() }).collect()
     }
 
+    /// How each estimator's numerics fared so far, in [`RobotCore::labels`] order.
+    pub fn numerics(&self) -> Vec<EstimatorNumerics> {
+        self.estimators
+            .iter()
+            .zip(&self.rejected_steps)
+            .map(|(e, &rejected_steps)| EstimatorNumerics { repairs: e.repairs(), rejected_steps })
+            .collect()
+    }
+
+    /// Sends the numerics events collected since the last call (robot index `robot`, time
+    /// `t`) to `sink`, those of the kinds it wants.
+    pub(crate) fn send_numerics_events(&mut self, robot: usize, t: SimTime, sink: &mut dyn Sink, interests: Interests) {
+        for kind in self.numerics_events.drain(..) {
+            if interests.wants(kind.mask()) {
+                sink.event(t, &SimEvent { robot, kind });
+            }
+        }
+    }
+
     /// The reading of the last scheduled encoder sample (`None` before the first).
     pub fn last_encoder_reading(&self) -> Option<OdometryInput> {
         self.last_encoder_reading
@@ -105,9 +175,9 @@ impl RobotCore {
         let dt_s = (t.0 - self.last_odometry_time.0) as f64 / 1e9;
         let truth = self.body.true_input(&self.last_odometry_pose, &pose, dt_s);
         let reading = self.body.sample_reading(&truth, &mut self.odometry_rng);
-        for (e, label) in self.estimators.iter_mut().zip(&self.labels) {
-            e.predict(&self.body, &reading).map_err(|err| (label.clone(), err))?;
-        }
+        let body = &self.body;
+        let events = self.report_numerics.then_some(&mut self.numerics_events);
+        step_all(&mut self.estimators, &mut self.rejected_steps, &self.labels, events, |e| e.predict(body, &reading))?;
         self.last_odometry_pose = pose;
         self.last_odometry_time = t;
         Ok(reading)
@@ -148,10 +218,62 @@ impl RobotCore {
     ) -> Result<Option<Vec<EstimateSample>>, EstimatorFailure> {
         self.bring_to(pose, t)?;
         let before = snapshot.then(|| self.snapshot());
-        for (e, label) in self.estimators.iter_mut().zip(&self.labels) {
-            e.update(model, z).map_err(|err| (label.clone(), err))?;
-        }
+        let events = self.report_numerics.then_some(&mut self.numerics_events);
+        step_all(&mut self.estimators, &mut self.rejected_steps, &self.labels, events, |e| {
+            e.update(model, z).map(|_| ())
+        })?;
         Ok(before)
+    }
+}
+
+/// Runs `f` on every estimator in turn (see [`step`]); `rejected` and `labels` are aligned
+/// with `estimators`.
+fn step_all(
+    estimators: &mut [Estimator],
+    rejected: &mut [u64],
+    labels: &[String],
+    mut events: Option<&mut Vec<EventKind>>,
+    mut f: impl FnMut(&mut Estimator) -> Result<(), EstimatorError>,
+) -> Result<(), EstimatorFailure> {
+    for (i, ((e, rejected), label)) in estimators.iter_mut().zip(rejected).zip(labels).enumerate() {
+        step(i, e, rejected, label, events.as_deref_mut(), &mut f)?;
+    }
+    Ok(())
+}
+
+/// One step `f` of estimator `i` (`label`): a numerical refusal is skipped and counted in
+/// `rejected`, a repair or a refusal noted in `events` (when given), anything else returned.
+fn step(
+    i: usize,
+    e: &mut Estimator,
+    rejected: &mut u64,
+    label: &str,
+    events: Option<&mut Vec<EventKind>>,
+    f: impl FnOnce(&mut Estimator) -> Result<(), EstimatorError>,
+) -> Result<(), EstimatorFailure> {
+    let before = e.repairs();
+    match f(e) {
+        Ok(()) => {
+            if let Some(events) = events {
+                let after = e.repairs();
+                if after != before {
+                    events.push(EventKind::CovarianceRepaired {
+                        estimator: i,
+                        covariance: after.covariance - before.covariance,
+                        innovation: after.innovation - before.innovation,
+                    });
+                }
+            }
+            Ok(())
+        }
+        Err(err) if is_numerical(&err) => {
+            *rejected += 1;
+            if let Some(events) = events {
+                events.push(EventKind::EstimatorStepRejected { estimator: i, reason: err.to_string() });
+            }
+            Ok(())
+        }
+        Err(err) => Err((label.to_string(), err)),
     }
 }
 
@@ -159,6 +281,7 @@ impl RobotCore {
 mod tests {
     use super::*;
     use crate::rng::stream_for;
+    use crate::telemetry::{EventKind, Interests, SimEvent, Sink};
     use locus_robots::estimators::EstimatorSpec;
     use locus_robots::kinematics::Unicycle;
     use locus_sensors::{PoseFix, RangeToPoints};
@@ -169,20 +292,26 @@ mod tests {
     /// A noisy unicycle (k = 0.01 m^1/2, so every reading differs from the truth and from the
     /// reading before) with an NBE and an EKF, at the origin.
     fn core() -> RobotCore {
-        let body = Body::Unicycle(Unicycle {
-            wheel_radius_left_m: 0.1,
-            wheel_radius_right_m: 0.1,
-            track_width_m: 0.4,
-            k_left_sqrt_m: 0.01,
-            k_right_sqrt_m: 0.01,
-            encoder_ticks_per_rev: None,
-        });
         let start = Pose::new(0.0, 0.0, 0.0);
         let cov = Matrix3::from_diagonal(&Vector3::new(1e-2, 1e-2, 1e-3));
         let estimators = [EstimatorSpec::Nbe, EstimatorSpec::Ekf]
             .iter()
             .map(|s| Estimator::new(s, &start, &cov).expect("valid estimator"))
             .collect();
+        core_with(estimators, 0.01)
+    }
+
+    /// A unicycle with encoder noise `k_sqrt_m` and `estimators`, at the origin.
+    fn core_with(estimators: Vec<Estimator>, k_sqrt_m: f64) -> RobotCore {
+        let body = Body::Unicycle(Unicycle {
+            wheel_radius_left_m: 0.1,
+            wheel_radius_right_m: 0.1,
+            track_width_m: 0.4,
+            k_left_sqrt_m: k_sqrt_m,
+            k_right_sqrt_m: k_sqrt_m,
+            encoder_ticks_per_rev: None,
+        });
+        let start = Pose::new(0.0, 0.0, 0.0);
         RobotCore::new(RobotParts {
             name: "r".into(),
             body,
@@ -297,5 +426,103 @@ mod tests {
         // predict with it (the NBE) fails.
         let (label, _) = r.encoder_sample(Pose::new(f64::NAN, 0.0, 0.0), SimTime(20 * MS)).unwrap_err();
         assert_eq!(label, "nbe");
+    }
+
+    /// Records what it is sent.
+    struct Events(Vec<(SimTime, SimEvent)>);
+
+    impl Sink for Events {
+        fn event(&mut self, t: SimTime, e: &SimEvent) {
+            self.0.push((t, e.clone()));
+        }
+    }
+
+    #[test]
+    fn a_numerical_refusal_is_skipped_and_counted_not_a_failure() {
+        // A perfectly known start, noiseless encoders and a noiseless pose fix: the EKF's S is
+        // zero (nothing to fuse, nothing to repair it to) and it refuses the update; the NBE
+        // resets to the fix.
+        let start = Pose::new(0.0, 0.0, 0.0);
+        let estimators = [EstimatorSpec::Nbe, EstimatorSpec::Ekf]
+            .iter()
+            .map(|s| Estimator::new(s, &start, &Matrix3::zeros()).expect("valid estimator"))
+            .collect();
+        let mut r = core_with(estimators, 0.0);
+        r.report_numerics = true;
+        let exact = PoseFix { covariance: Matrix3::zeros() };
+        let z = DVector::from_vec(vec![0.01, 0.0, 0.0]);
+        let ekf_before = r.estimators[1].clone();
+        r.fuse(along_x(0), SimTime::ZERO, &exact, &z, false).expect("not a run failure");
+        assert_eq!(r.estimators[1], ekf_before, "the refused step left the estimate as it was");
+        assert_eq!(r.estimators[0].pose(), Pose::new(0.01, 0.0, 0.0));
+        let n = r.numerics();
+        assert_eq!((n[0].rejected_steps, n[1].rejected_steps), (0, 1));
+        assert_eq!(n[1].covariance_repairs(), 0);
+        let mut sink = Events(Vec::new());
+        r.send_numerics_events(3, SimTime(7), &mut sink, Interests::EVENTS);
+        assert_eq!(sink.0.len(), 1);
+        let (t, e) = &sink.0[0];
+        assert_eq!((*t, e.robot), (SimTime(7), 3));
+        assert!(
+            matches!(&e.kind, EventKind::EstimatorStepRejected { estimator: 1, reason } if reason.contains("singular")),
+            "{e:?}"
+        );
+        // Sent once; and not collected at all when no sink wants them.
+        r.send_numerics_events(3, SimTime(8), &mut sink, Interests::EVENTS);
+        assert_eq!(sink.0.len(), 1);
+        r.report_numerics = false;
+        r.fuse(along_x(0), SimTime::ZERO, &exact, &z, false).expect("not a run failure");
+        assert!(r.numerics_events.is_empty());
+        assert_eq!(r.numerics()[1].rejected_steps, 2);
+    }
+
+    #[test]
+    fn a_repaired_covariance_is_counted_and_reported() {
+        // Seven ranges 1.8e-12 m^2 precise against a 95 % correlated position prior, 3 km out
+        // (see the estimators' tests): the UKF's updated P needs a repair.
+        let p0 = Matrix3::new(
+            0.24974206113415043,
+            0.3408970146424423,
+            0.0002558805454622192,
+            0.3408970146424423,
+            0.5129021272939323,
+            -0.0011329412787352035,
+            0.0002558805454622192,
+            -0.0011329412787352035,
+            0.0019641120279463124,
+        );
+        let pose = Pose::new(-2901.311426491295, -6650.515502291569, 0.9070422203333496);
+        let ukf = Estimator::new(&EstimatorSpec::ukf_default(), &pose, &p0).expect("valid");
+        let mut r = core_with(vec![ukf], 0.0);
+        r.report_numerics = true;
+        let ranges = RangeToPoints {
+            points: vec![
+                [-2901.023185567742, -6650.435672334057],
+                [-2900.4188572886947, -6647.178324688359],
+                [-2903.1424737660473, -6653.117871709994],
+                [-2902.581609102998, -6648.43225359087],
+                [-2903.4738029342006, -6650.070967567865],
+                [-2900.305001066889, -6648.250872799235],
+                [-2901.949389279324, -6653.702051060472],
+            ],
+            variances_m2: vec![1.8364133235487594e-12; 7],
+        };
+        let z = DVector::from_vec(vec![
+            0.3381195849620855,
+            3.584298029522106,
+            3.086610122989297,
+            2.579692340711513,
+            2.273193098589074,
+            2.596428243832607,
+            3.1170771880453936,
+        ]);
+        // At t = 0 nothing is predicted first: the update sees exactly that prior.
+        r.fuse(along_x(0), SimTime::ZERO, &ranges, &z, false).expect("fused");
+        assert_eq!(r.numerics()[0].covariance_repairs(), 1);
+        assert_eq!(r.numerics()[0].rejected_steps, 0);
+        assert_eq!(
+            r.numerics_events,
+            vec![EventKind::CovarianceRepaired { estimator: 0, covariance: 1, innovation: 0 }]
+        );
     }
 }

@@ -88,6 +88,8 @@ fn kind_name(kind: &EventKind) -> &'static str {
         EventKind::LandmarkDetected { .. } => "landmark",
         EventKind::RangingDone { .. } => "done",
         EventKind::TagRead { .. } => "tag_read",
+        EventKind::CovarianceRepaired { .. } => "covariance_repaired",
+        EventKind::EstimatorStepRejected { .. } => "estimator_step_rejected",
     }
 }
 

@@ -193,6 +193,44 @@ pub(crate) trait StudyTask {
     fn with<S: Study>(self, prepared: &Prepared, params: &S::Params) -> Result<Self::Output>;
 }
 
+/// How the estimators' numerics fared over a run's simulations (every study's records carry
+/// it): `summary.json` reports the sums over the runs as `covariance_repairs` and
+/// `rejected_estimator_steps`, both 0 in a well-posed experiment (see
+/// `locus_engine::sim::robot` for what each counts).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Numerics {
+    /// Covariances an estimator repaired (a `P` or an `S` that was not positive definite).
+    pub covariance_repairs: u64,
+    /// Estimator steps refused for a numerical reason and skipped.
+    pub rejected_estimator_steps: u64,
+}
+
+impl Numerics {
+    /// A simulation's, from its report.
+    pub fn of(report: &locus_engine::RunReport) -> Self {
+        Self {
+            covariance_repairs: report.covariance_repairs(),
+            rejected_estimator_steps: report.rejected_estimator_steps(),
+        }
+    }
+}
+
+impl std::ops::Add for Numerics {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self {
+            covariance_repairs: self.covariance_repairs + o.covariance_repairs,
+            rejected_estimator_steps: self.rejected_estimator_steps + o.rejected_estimator_steps,
+        }
+    }
+}
+
+impl std::iter::Sum for Numerics {
+    fn sum<I: Iterator<Item = Self>>(iter: I) -> Self {
+        iter.fold(Self::default(), |a, b| a + b)
+    }
+}
+
 /// What a study reports after all runs.
 pub struct Report {
     /// Headline figures (`summary.json`'s `metrics`).
@@ -223,4 +261,6 @@ pub trait Study: Sync + Sized {
     fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<Self::Run>;
     /// The report of all runs, given in run-index order.
     fn report(&self, prepared: &Prepared, runs: &[Self::Run]) -> Result<Report>;
+    /// The estimators' numerics over one run's simulations ([`Numerics::of`] each report).
+    fn numerics(run: &Self::Run) -> Numerics;
 }

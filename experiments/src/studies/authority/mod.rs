@@ -17,7 +17,7 @@ pub mod params;
 
 pub use params::{AuthorityParams, LandmarkSet, LandmarkSpec, PathSpec, PolicyEntry, UserEntry};
 
-use super::{Report, Study};
+use super::{Numerics, Report, Study};
 use crate::error::{Error, InputError, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
@@ -79,6 +79,8 @@ pub struct CellRun {
     pub trajectory: Vec<[f64; 2]>,
     /// `(t, q, p_Gamma1, p_Gamma2)` at every log sample (run 0 only).
     pub series: Vec<[f64; 4]>,
+    /// The estimators' numerics.
+    pub numerics: Numerics,
 }
 
 /// The record of one run: one entry per cell.
@@ -347,9 +349,14 @@ impl Study for AuthorityStudy {
                 r.robot_share = if r.duration_s > 0.0 { last.robot_s / r.duration_s } else { 0.0 };
             }
             r.duration_s = report.end_time.as_secs_f64();
+            r.numerics = Numerics::of(&report);
             cells.push(r);
         }
         Ok(RunRecord { cells })
+    }
+
+    fn numerics(run: &RunRecord) -> Numerics {
+        run.cells.iter().map(|c| c.numerics).sum()
     }
 
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {

@@ -13,7 +13,7 @@ pub mod params;
 
 pub use params::ConsistencyParams;
 
-use super::{Report, Study};
+use super::{Numerics, Report, Study};
 use crate::error::{Error, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
@@ -55,6 +55,8 @@ pub struct RunRecord {
     pub contacts: Vec<u64>,
     /// Simulated end time, s.
     pub end_time_s: f64,
+    /// The estimators' numerics.
+    pub numerics: Numerics,
 }
 
 struct Collector {
@@ -122,7 +124,16 @@ impl Study for Consistency {
         if let Some(f) = collector.failure {
             return Err(Error::Run(format!("run {run}: {f}")));
         }
-        Ok(RunRecord { tracks: collector.tracks, contacts: report.contacts, end_time_s: report.end_time.as_secs_f64() })
+        Ok(RunRecord {
+            tracks: collector.tracks,
+            numerics: Numerics::of(&report),
+            contacts: report.contacts,
+            end_time_s: report.end_time.as_secs_f64(),
+        })
+    }
+
+    fn numerics(run: &RunRecord) -> Numerics {
+        run.numerics
     }
 
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {

@@ -26,7 +26,7 @@ use crate::error::{Error, InputError, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
 use crate::setup::Prepared;
-use crate::studies::{Report, Study};
+use crate::studies::{Numerics, Report, Study};
 use clauses::{PathClauses, Platform, path_clauses};
 use locus_engine::{
     CameraConfig, EventKind, EventMask, Interests, RobotConfig, Sensors, SimConfig, SimEvent, SimTime, Simulation,
@@ -120,6 +120,8 @@ pub struct Track {
 pub struct RunRecord {
     /// `paths[path][estimator]`.
     pub paths: Vec<Vec<Track>>,
+    /// The estimators' numerics over the validation paths.
+    pub numerics: Numerics,
 }
 
 fn generate_paths(
@@ -583,6 +585,7 @@ impl Study for Placement {
         extra.overlay(run, "landmarks", self.landmarks.points(), &[]);
         extra.overlay(run, "placement_paths", &[], &shown);
         let mut paths = Vec::with_capacity(self.plan.validation.len());
+        let mut numerics = Numerics::default();
         for k in 0..self.plan.validation.len() {
             let Some(mut sim) = self.validation_sim(prepared, k, run)? else {
                 paths.push(Vec::new());
@@ -594,16 +597,21 @@ impl Study for Placement {
             };
             let mut col = Collector { tracks: vec![Track::default(); 2], frame_ns, last_fix: None };
             // The recording shows the first held-out path of run 0.
-            if k == 0 {
+            let report = if k == 0 {
                 let mut tee = Tee::new(vec![&mut col, extra]);
                 sim.run(run, &mut tee)
             } else {
                 sim.run(run, &mut col)
             }
             .map_err(|e| Error::Run(format!("run {run}, validation path {}: {e}", self.plan.validation[k].id)))?;
+            numerics = numerics + Numerics::of(&report);
             paths.push(col.tracks);
         }
-        Ok(RunRecord { paths })
+        Ok(RunRecord { paths, numerics })
+    }
+
+    fn numerics(run: &RunRecord) -> Numerics {
+        run.numerics
     }
 
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {

@@ -9,7 +9,7 @@
 //!   `theta`, with the four ambiguity circles of (7.12) drawn over it: the points that see
 //!   the two tags under the angle `beta_i = alpha_1^i - alpha_2^i`.
 
-use super::super::{Report, Study};
+use super::super::{Numerics, Report, Study};
 use crate::error::{Error, InputError, Result};
 use crate::output::Csv;
 use crate::plot::{self, Marker};
@@ -273,6 +273,11 @@ impl Study for RfidMaps {
     /// Nothing to simulate: the maps are computed in the report.
     fn run(&self, _prepared: &Prepared, _run: usize, _threads: usize, _extra: &mut dyn Sink) -> Result<()> {
         Ok(())
+    }
+
+    /// Nothing is simulated.
+    fn numerics(_run: &()) -> Numerics {
+        Numerics::default()
     }
 
     fn report(&self, prepared: &Prepared, _runs: &[()]) -> Result<Report> {

@@ -14,7 +14,7 @@ pub mod params;
 
 pub use params::{BeamSpec, Gen2Spec, LayoutSpec, ReaderModeSpec, ReaderSpec, RfidParams, TrajectorySpec};
 
-use super::{Report, Study};
+use super::{Numerics, Report, Study};
 use crate::error::{Error, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
@@ -74,6 +74,8 @@ pub struct CellRun {
     pub pairs: [u64; 3],
     /// Gen2: reads whose previous read was on another channel.
     pub hop_breaks: u64,
+    /// The estimators' numerics.
+    pub numerics: Numerics,
 }
 
 /// The record of one run: one entry per cell.
@@ -196,7 +198,7 @@ impl Rfid {
         let mut sim = self.simulation(prepared, c, run, threads)?;
         let mut col = Collector::default();
         let name = self.cell_name(&self.cells[c]);
-        match extra {
+        let report = match extra {
             Some(sink) => {
                 let mut tee = Tee::new(vec![&mut col, sink]);
                 sim.run(run, &mut tee)
@@ -216,6 +218,7 @@ impl Rfid {
             slots: [stats.slots_success, stats.slots_empty, stats.slots_collision],
             pairs: [stats.pairs, stats.pairs_dropped, stats.pairs_wrong],
             hop_breaks: stats.hop_breaks,
+            numerics: Numerics::of(&report),
             ..col.run
         })
     }
@@ -344,6 +347,10 @@ impl Study for Rfid {
             cells.push(self.run_cell(prepared, c, run, threads, extra.take())?);
         }
         Ok(RunRecord { cells })
+    }
+
+    fn numerics(run: &RunRecord) -> Numerics {
+        run.cells.iter().map(|c| c.numerics).sum()
     }
 
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {

@@ -17,7 +17,7 @@ pub mod params;
 
 pub use params::{PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 
-use super::{Report, Study};
+use super::{Numerics, Report, Study};
 use crate::error::{Error, InputError, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
@@ -104,6 +104,8 @@ pub struct CellRun {
     pub busy_s: f64,
     /// Simulated duration, s.
     pub duration_s: f64,
+    /// The estimators' numerics.
+    pub numerics: Numerics,
 }
 
 /// The record of one run: one entry per cell.
@@ -507,6 +509,7 @@ impl Tracking {
             hist,
             busy_s: radio.busy_ns as f64 / 1e9,
             duration_s: report.end_time.as_secs_f64(),
+            numerics: Numerics::of(&report),
         })
     }
 }
@@ -650,6 +653,10 @@ impl Study for Tracking {
         }
         extra.end_run(run, end);
         Ok(RunRecord { cells })
+    }
+
+    fn numerics(run: &RunRecord) -> Numerics {
+        run.cells.iter().map(|c| c.numerics).sum()
     }
 
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {
