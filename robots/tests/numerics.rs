@@ -175,6 +175,7 @@ impl Op {
 #[derive(Default)]
 struct Tally {
     steps: u64,
+    episodes: u64,
     /// Steps per (filter, op).
     steps_by: BTreeMap<(String, Op), u64>,
     /// Repairs per (filter, matrix repaired, op).
@@ -182,6 +183,8 @@ struct Tally {
     /// Failed steps: (episode, step, filter, op, error), the first few.
     failures: Vec<(usize, usize, String, Op, String)>,
     failure_count: u64,
+    /// Episodes in which a filter had a failed step (a run it would have ended), per filter.
+    failed_episodes: BTreeMap<String, u64>,
     /// Failed steps per (filter, error kind).
     failure_kinds: BTreeMap<(String, &'static str), u64>,
     violation_count: u64,
@@ -192,6 +195,7 @@ struct Tally {
 impl Tally {
     fn merge(&mut self, other: Tally) {
         self.steps += other.steps;
+        self.episodes += other.episodes;
         for (k, v) in other.steps_by {
             *self.steps_by.entry(k).or_default() += v;
         }
@@ -200,6 +204,9 @@ impl Tally {
         }
         self.failures.extend(other.failures);
         self.failure_count += other.failure_count;
+        for (k, v) in other.failed_episodes {
+            *self.failed_episodes.entry(k).or_default() += v;
+        }
         for (k, v) in other.failure_kinds {
             *self.failure_kinds.entry(k).or_default() += v;
         }
@@ -266,6 +273,7 @@ fn bits(e: &Estimator) -> Vec<u64> {
 
 /// Runs episode `ep` (`ops` operations, each stepping every filter) into `tally`.
 fn episode(ep: usize, ops: usize, tally: &mut Tally) {
+    tally.episodes += 1;
     let mut rng = ChaCha8Rng::seed_from_u64(0x6e75_6d65_7269_6373 ^ ep as u64);
     let body = random_body(&mut rng);
     let spread = if rng.random_range(0..4) == 0 { 1e4 } else { 50.0 };
@@ -456,8 +464,11 @@ fn record(
     if let Err((e, context)) = result {
         tally.failure_count += 1;
         *tally.failure_kinds.entry((name.to_string(), kind(&e))).or_default() += 1;
-        if !*failed && tally.failures.len() < 40 {
-            tally.failures.push((ep, step, name.to_string(), op, context));
+        if !*failed {
+            *tally.failed_episodes.entry(name.to_string()).or_default() += 1;
+            if tally.failures.len() < 40 {
+                tally.failures.push((ep, step, name.to_string(), op, context));
+            }
         }
         *failed = true;
     }
@@ -525,6 +536,9 @@ fn report_and_check(t: &Tally, steps: u64) {
     }
     for ((f, k), n) in &t.failure_kinds {
         eprintln!("  {f}: {n} failed ({k})");
+    }
+    for (f, n) in &t.failed_episodes {
+        eprintln!("  {f}: failed in {n} of {} episodes", t.episodes);
     }
     for f in &t.failures {
         eprintln!("  failure: {f:?}");

@@ -251,10 +251,11 @@ fn step(
     events: Option<&mut Vec<EventKind>>,
     f: impl FnOnce(&mut Estimator) -> Result<(), EstimatorError>,
 ) -> Result<(), EstimatorFailure> {
-    let before = e.repairs();
+    // The counts live in the estimator; compared only when a sink wants the events.
+    let before = events.is_some().then(|| e.repairs());
     match f(e) {
         Ok(()) => {
-            if let Some(events) = events {
+            if let (Some(events), Some(before)) = (events, before) {
                 let after = e.repairs();
                 if after != before {
                     events.push(EventKind::CovarianceRepaired {

@@ -252,32 +252,33 @@ pub(crate) fn symmetrise(p: &Matrix3<f64>) -> Matrix3<f64> {
 
 /// True when the finite, symmetric `p` is positive semi-definite to [`PSD_RELATIVE_TOL`] of
 /// each variance: no negative variance, zero covariances on a zero variance, and the
-/// correlation matrix `C` plus `PSD_RELATIVE_TOL * I` positive definite (its `L D L^T`
-/// pivots positive). A dozen flops and three square roots: cheap enough for every step.
+/// correlation matrix `C = D^-1/2 p D^-1/2` plus `PSD_RELATIVE_TOL * I` positive definite.
+/// That matrix is congruent to `p + PSD_RELATIVE_TOL * D`, whose `L D L^T` pivots are tested
+/// instead (no square roots; a zero variance, its row zero, is decoupled as a unit pivot):
+/// three divisions and a dozen flops, cheap enough for every step.
 pub(crate) fn is_psd(p: &Matrix3<f64>) -> bool {
-    let mut inv_sd = [0.0; 3];
-    for i in 0..3 {
-        let d = p[(i, i)];
-        if d.is_nan() || d < 0.0 {
+    let mut diag = [0.0; 3];
+    for (i, d) in diag.iter_mut().enumerate() {
+        let v = p[(i, i)];
+        if v.is_nan() || v < 0.0 {
             return false;
         }
-        if d > 0.0 {
-            inv_sd[i] = 1.0 / d.sqrt();
+        if v > 0.0 {
+            *d = v * (1.0 + PSD_RELATIVE_TOL);
         } else if (0..3).any(|j| p[(i, j)] != 0.0) {
             return false;
+        } else {
+            *d = 1.0;
         }
     }
-    let c = |i: usize, j: usize| p[(i, j)] * inv_sd[i] * inv_sd[j];
-    let t = PSD_RELATIVE_TOL;
-    let d0 = c(0, 0) + t;
-    let (l10, l20) = (c(1, 0) / d0, c(2, 0) / d0);
-    let d1 = c(1, 1) + t - l10 * c(1, 0);
+    let (l10, l20) = (p[(1, 0)] / diag[0], p[(2, 0)] / diag[0]);
+    let d1 = diag[1] - l10 * p[(1, 0)];
     // NaN fails too.
     if d1.is_nan() || d1 <= 0.0 {
         return false;
     }
-    let e21 = c(2, 1) - l20 * c(1, 0);
-    let d2 = c(2, 2) + t - l20 * c(2, 0) - e21 * e21 / d1;
+    let e21 = p[(2, 1)] - l20 * p[(1, 0)];
+    let d2 = diag[2] - l20 * p[(2, 0)] - e21 * e21 / d1;
     d2 > 0.0
 }
 
@@ -316,7 +317,18 @@ pub(crate) fn admit_covariance(
     if is_psd(&p) {
         return Ok(p);
     }
-    match project_psd(&p) {
+    repair_covariance(&p, stage, repairs)
+}
+
+/// The repair of [`admit_covariance`], out of line: it almost never runs.
+#[cold]
+#[inline(never)]
+fn repair_covariance(
+    p: &Matrix3<f64>,
+    stage: &'static str,
+    repairs: &mut Repairs,
+) -> Result<Matrix3<f64>, EstimatorError> {
+    match project_psd(p) {
         Some(q) if is_psd(&q) => {
             repairs.covariance += 1;
             Ok(q)
@@ -375,7 +387,18 @@ fn factor_innovation(
     if let Some(chol) = nalgebra::Cholesky::new(s.clone()) {
         return Ok((chol, s));
     }
-    let fixed = repair_innovation(&s, r).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
+    repair_and_factor_innovation(&s, r, repairs)
+}
+
+/// The repair of [`factor_innovation`], out of line: it almost never runs.
+#[cold]
+#[inline(never)]
+fn repair_and_factor_innovation(
+    s: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    repairs: &mut Repairs,
+) -> Result<(nalgebra::Cholesky<f64, nalgebra::Dyn>, DMatrix<f64>), EstimatorError> {
+    let fixed = repair_innovation(s, r).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
     let chol = nalgebra::Cholesky::new(fixed.clone()).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
     repairs.innovation += 1;
     Ok((chol, fixed))

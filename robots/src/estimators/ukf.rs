@@ -290,12 +290,7 @@ impl Ukf {
         let mut l = s;
         let mut repairs = self.repairs;
         if !cholesky_in_place(&mut l) {
-            // The allocating path's repair, on the same matrices (rare: no need to be fast).
-            let s_dyn = DMatrix::from_fn(M, M, |a, b| s[b][a]);
-            let r_dyn = DMatrix::from_fn(M, M, |a, b| r[b][a]);
-            let fixed =
-                repair_innovation(&s_dyn, &r_dyn).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
-            s = std::array::from_fn(|b| std::array::from_fn(|a| fixed[(a, b)]));
+            s = repair_innovation_on_stack(&s, &r).ok_or(EstimatorError::SingularInnovation { stage: "update" })?;
             l = s;
             if !cholesky_in_place(&mut l) {
                 return Err(EstimatorError::SingularInnovation { stage: "update" });
@@ -330,6 +325,18 @@ impl Ukf {
         self.propagated = None;
         Ok(UpdateOutcome::Fused { nis })
     }
+}
+
+/// [`repair_innovation`] of the stack path's `s` and `r` (arrays of columns): the allocating
+/// path's repair on the same matrices, so both paths stay bit-identical. Out of line and cold:
+/// it allocates, and it almost never runs.
+#[cold]
+#[inline(never)]
+fn repair_innovation_on_stack<const M: usize>(s: &[[f64; M]; M], r: &[[f64; M]; M]) -> Option<[[f64; M]; M]> {
+    let s_dyn = DMatrix::from_fn(M, M, |a, b| s[b][a]);
+    let r_dyn = DMatrix::from_fn(M, M, |a, b| r[b][a]);
+    let fixed = repair_innovation(&s_dyn, &r_dyn)?;
+    Some(std::array::from_fn(|b| std::array::from_fn(|a| fixed[(a, b)])))
 }
 
 /// `sum_{a < M} term(a)` accumulated as nalgebra's matrix products do: the first term, then
