@@ -557,7 +557,8 @@ fn filters_stay_symmetric_psd_under_abuse_small() {
     report_and_check(&t, 100_000);
 }
 
-/// The CI variant: 10^7 steps (~1 min on 2 cores in release); a debug build takes too long.
+/// The CI variant: 10^7 steps, 5 to 25 s in release on a shared 2-core machine (the 10^5-step
+/// variant takes 3 s in a debug build, which runs only that one).
 #[test]
 #[cfg_attr(debug_assertions, ignore = "10^7 steps: run in release (cargo test --release)")]
 fn filters_stay_symmetric_psd_under_abuse() {
