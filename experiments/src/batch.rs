@@ -12,7 +12,7 @@ use crate::error::{Error, InputError, Result};
 use crate::output::{self, fmt_f64};
 use crate::schema::{LoadedExperiment, Overrides, WorldSource};
 use crate::setup::Prepared;
-use crate::studies::{Report, Study, StudyTask};
+use crate::studies::{Numerics, Report, Study, StudyTask};
 use crate::traces::TraceSink;
 use locus_engine::{NullSink, Sink};
 use serde::{Deserialize, Serialize};
@@ -103,6 +103,9 @@ pub struct Outcome {
     pub files: Vec<PathBuf>,
     /// The runs computed.
     pub runs: std::ops::Range<usize>,
+    /// The estimators' numerics over those runs (what `summary.json` reports, for a shard
+    /// its share).
+    pub numerics: Numerics,
 }
 
 /// The shard file: the study's plan and every run record of one shard, enough for `locus
@@ -125,8 +128,8 @@ struct ShardFile<P, R> {
     records: Vec<R>,
 }
 
-// 2: shard files carry the study's plan.
-const SHARD_FORMAT: &str = "locus-shard-2";
+// 2: shard files carry the study's plan. 3: run records carry the estimators' numerics.
+const SHARD_FORMAT: &str = "locus-shard-3";
 /// Name of the shard file inside a shard's output directory.
 pub const SHARD_FILE: &str = "shard.json";
 
@@ -323,6 +326,7 @@ fn run_study<S: Study>(
     let total = prepared.experiment.runs;
     let checkpoint_path = saver.as_ref().map(|s| s.path.clone());
     let records = compute(study, prepared, range.clone(), out_dir, &mut opts, done, saver)?;
+    let numerics = records.iter().map(S::numerics).sum();
     let mut files = Vec::new();
     if let Some(shard) = opts.shard {
         let file = ShardFile {
@@ -345,7 +349,7 @@ fn run_study<S: Study>(
         files.push(PathBuf::from(SHARD_FILE));
     } else {
         let report = study.report(prepared, &records)?;
-        files.extend(write_report(prepared, out_dir, report)?);
+        files.extend(write_report(prepared, out_dir, report, numerics)?);
     }
     if let Some(path) = checkpoint_path {
         // The outputs' renames reach the disk before the checkpoint's removal does: a power
@@ -369,7 +373,7 @@ fn run_study<S: Study>(
     if opts.trace || opts.tum {
         files.push(PathBuf::from("traces"));
     }
-    Ok(Outcome { files, runs: range })
+    Ok(Outcome { files, runs: range, numerics })
 }
 
 /// Runs the runs of `range` not in `done` on `opts.threads` workers, saving each record in
@@ -551,10 +555,14 @@ struct Summary<'a> {
     runs: usize,
     study: &'a str,
     quick: bool,
+    /// Covariances the estimators repaired over all runs ([`Numerics`]).
+    covariance_repairs: u64,
+    /// Estimator steps refused for a numerical reason and skipped, over all runs.
+    rejected_estimator_steps: u64,
     metrics: serde_json::Value,
 }
 
-fn write_report(prepared: &Prepared, out_dir: &Path, report: Report) -> Result<Vec<PathBuf>> {
+fn write_report(prepared: &Prepared, out_dir: &Path, report: Report, numerics: Numerics) -> Result<Vec<PathBuf>> {
     let e = &prepared.experiment;
     let summary = Summary {
         experiment: &e.name,
@@ -562,6 +570,8 @@ fn write_report(prepared: &Prepared, out_dir: &Path, report: Report) -> Result<V
         runs: e.runs,
         study: e.study.name(),
         quick: prepared.quick,
+        covariance_repairs: numerics.covariance_repairs,
+        rejected_estimator_steps: numerics.rejected_estimator_steps,
         metrics: report.metrics,
     };
     let mut text =
@@ -700,7 +710,8 @@ fn merge_study<S: Study>(
     let out = out_dir.map(Path::to_path_buf).unwrap_or_else(|| default_out_dir(&prepared.experiment.name));
     output::remove_stale_temporaries(&out)?;
     let report = study.report(prepared, &records)?;
-    let files = write_report(prepared, &out, report)?;
+    let numerics = records.iter().map(S::numerics).sum();
+    let files = write_report(prepared, &out, report, numerics)?;
     Ok((out, files))
 }
 
@@ -810,6 +821,9 @@ mod tests {
             }
             let value = if self.nan_at == Some(run) { f64::NAN } else { (run as f64).sqrt() / 3.0 };
             Ok(ToyRun { run, value })
+        }
+        fn numerics(_: &ToyRun) -> Numerics {
+            Numerics::default()
         }
         fn report(&self, _: &Prepared, runs: &[ToyRun]) -> Result<Report> {
             let mut csv = Csv::new(&["run", "value"]);
