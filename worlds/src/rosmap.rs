@@ -87,6 +87,9 @@ pub const YAW_TOLERANCE_RAD: f64 = 1e-9;
 /// and well above the shortest wall a [`crate::World`] accepts.
 pub const MIN_RESOLUTION_M: f64 = 1e-6;
 
+/// The largest rounding of a coordinate of a loaded map, as a share of a cell (see [`load`]).
+const CELL_ROUNDING: f64 = 1e-3;
+
 /// The most cells [`rasterise`] draws (a 10 000 x 10 000 grid, 100 MB of cells).
 pub const MAX_RASTER_CELLS: usize = 100_000_000;
 
@@ -507,6 +510,7 @@ struct Params {
     image_line: usize,
     resolution_m: f64,
     origin: [f64; 3],
+    origin_line: usize,
     negate: bool,
     occupied_thresh: f64,
     free_thresh: f64,
@@ -585,6 +589,7 @@ impl Params {
         }
 
         let (_, node) = get("origin")?;
+        let origin_line = node.line;
         let origin_what = "three numbers [x, y, yaw]";
         let Value::Seq(items) = &node.value else {
             return Err(err(node.line, "origin", format!("expected {origin_what}, found {}", node.describe())));
@@ -657,7 +662,7 @@ impl Params {
                 }
             }
         };
-        Ok(Params { image, image_line, resolution_m, origin, negate, occupied_thresh, free_thresh, mode })
+        Ok(Params { image, image_line, resolution_m, origin, origin_line, negate, occupied_thresh, free_thresh, mode })
     }
 
     /// The grid value (-1 unknown, 0..=100) of a pixel as Nav2 computes it, read as a cell
@@ -916,14 +921,19 @@ pub fn load(yaml_path: &Path, options: &RosMapOptions) -> Result<RosMap, WorldEr
         min: ox,
         max: [ox[0] + width_px as f64 * grid.resolution_m, ox[1] + height_px as f64 * grid.resolution_m],
     };
-    if !(bounds.max[0].is_finite() && bounds.max[1].is_finite()) {
+    // Every cell corner must be a number of its own: far from 0, rounding swallows a cell
+    // (1e19 + 0.05 is 1e19) and the walls would lose their length or thickness. Rounding up to
+    // a thousandth of a cell keeps each wall within 0.1 % of its cells, and at least 1 um.
+    let far_m = [ox[0], ox[1], bounds.max[0], bounds.max[1]].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !far_m.is_finite() || far_m * f64::EPSILON > grid.resolution_m * CELL_ROUNDING {
         return Err(WorldError::RosMap {
             yaml: yaml_path.to_path_buf(),
-            line: None,
+            line: Some(params.origin_line),
             field: Some("origin".into()),
             message: format!(
-                "the map's far corner ({}, {}) is not finite; check origin and resolution",
-                bounds.max[0], bounds.max[1]
+                "the map reaches ({}, {}) m, too far from 0 for cells of {} m (coordinates there are rounded by \
+                 more than a thousandth of a cell); move the origin nearer to 0",
+                bounds.max[0], bounds.max[1], grid.resolution_m
             ),
         });
     }
@@ -1410,6 +1420,24 @@ mod tests {
             assert!(shown.starts_with(expected), "for\n{yaml}\ngot `{shown}`, expected `{expected}...`");
             assert!(matches!(e, WorldError::RosMap { .. }), "{e:?}");
         }
+    }
+
+    #[test]
+    fn an_origin_too_far_from_zero_for_its_cells_is_rejected_at_the_origin() {
+        // Found by fuzzing: at 1.8e19 m a 0.5 m cell rounds away (x + 0.5 == x), which made a
+        // map with empty bounds and walls without thickness that the world then rejected
+        // without naming the YAML file.
+        let pgm = tiny_pgm();
+        for origin in ["[-18446744073709551615, 2.0, 0.0]", "[1.0, 1e300, 0.0]", "[1.0, 1.7e308, 0.0]"] {
+            let yaml = YAML.replace("[1.0, 2.0, 0.0]", origin);
+            let (e, shown) = load_err(&yaml, &[("map.pgm", &pgm)]);
+            assert!(matches!(e, WorldError::RosMap { .. }), "{e:?}");
+            assert!(shown.starts_with("map.yaml:3: origin: the map reaches ("), "{shown}");
+            assert!(shown.contains("too far from 0 for cells of 0.5 m"), "{shown}");
+        }
+        // Far, but every cell still resolved to a thousandth: a valid world.
+        let yaml = YAML.replace("[1.0, 2.0, 0.0]", "[1e9, -1e9, 0.0]");
+        World::from_map(load_ok(&yaml, &[("map.pgm", &pgm)], RosMapOptions::default()).map).unwrap();
     }
 
     #[test]
