@@ -120,3 +120,38 @@ fn the_seed_experiments_pass_the_check() {
         }
     }
 }
+
+/// The message of `check` on the shipped experiment `name` with `from` replaced by `to`.
+fn rejection(name: &str, from: &str, to: &str) -> String {
+    let (_, src, base) = seeds().into_iter().find(|s| s.0 == name).expect("a seed experiment");
+    assert!(src.contains(from), "{name} must contain {from:?}");
+    let src = src.replacen(from, to, 1);
+    let origin = Path::new("fuzz").join(name);
+    let stages = || -> Result<(), InputError> {
+        let loaded = LoadedExperiment::from_str(&src, &origin, &base)?;
+        match batch::check_study(&Prepared::new(&loaded, false)?) {
+            Ok(_) => Ok(()),
+            Err(Error::Input(e)) => Err(e),
+            Err(e) => panic!("{name}: bad input ends as a failure while running: {e}"),
+        }
+    };
+    let e = stages().expect_err("the edit is rejected");
+    located(&e, &origin, &src).unwrap_or_else(|why| panic!("{why}"));
+    e.to_string()
+}
+
+#[test]
+fn a_grid_of_too_many_tags_is_rejected() {
+    // Found by fuzzing: a Grid layout 1e-320 m apart placed tags until memory ran out.
+    let e = rejection("rfid_corridor.ron", "spacing_m: 6.0", "spacing_m: 1e-320");
+    assert!(e.contains("study.layouts[3].spacing_m: puts inf tags on world 'rfid_corridor'"), "{e}");
+    let e = rejection("rfid_corridor.ron", "spacing_m: 6.0", "spacing_m: 0.003");
+    assert!(e.contains("study.layouts[3].spacing_m: puts 115993156 tags") && e.contains("more than 100000"), "{e}");
+}
+
+#[test]
+fn a_random_trajectory_of_four_billion_waypoints_is_rejected() {
+    // Found by fuzzing: `waypoints: 4294967296` allocated them all (out of memory).
+    let e = rejection("rfid_corridor.ron", "waypoints: 4,", "waypoints: 4294967296,");
+    assert!(e.contains("study.trajectories[0].waypoints: must be at most 10000, got 4294967296"), "{e}");
+}

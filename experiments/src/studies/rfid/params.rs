@@ -152,6 +152,14 @@ pub enum LayoutSpec {
     },
 }
 
+/// Most tags a `Grid` layout may place: a 1 km square hall at 3.2 m, a hundred times the
+/// densest grid of thesis 7.3.2 (1 m over the 100 x 10 m corridor).
+pub const MAX_GRID_TAGS: f64 = 1e5;
+
+/// Most waypoints of a `Random` trajectory: every run draws and drives them all, and the
+/// thesis's paths have 4.
+pub const MAX_RANDOM_WAYPOINTS: usize = 10_000;
+
 impl LayoutSpec {
     /// Its name.
     pub fn name(&self) -> &str {
@@ -318,6 +326,12 @@ impl RfidParams {
                     if *waypoints == 0 {
                         return Err(InputError::field(f("waypoints"), "must be at least 1"));
                     }
+                    if *waypoints > MAX_RANDOM_WAYPOINTS {
+                        return Err(InputError::field(
+                            f("waypoints"),
+                            format!("must be at most {MAX_RANDOM_WAYPOINTS}, got {waypoints}"),
+                        ));
+                    }
                     positive(&f("speed_mps"), *speed_mps)?;
                     crate::schema::non_negative(&f("margin_m"), *margin_m)?;
                 }
@@ -342,13 +356,25 @@ impl RfidParams {
             }
         }
         for (i, l) in self.layouts.iter().enumerate() {
-            if let LayoutSpec::Grid { spacing_m, .. } = l
-                && (*spacing_m > w || *spacing_m > h)
-            {
-                return Err(InputError::field(
-                    format!("study.layouts[{i}].spacing_m"),
-                    format!("{spacing_m} m is larger than world '{}' ({w} x {h} m)", world.name()),
-                ));
+            if let LayoutSpec::Grid { spacing_m, .. } = l {
+                if *spacing_m > w || *spacing_m > h {
+                    return Err(InputError::field(
+                        format!("study.layouts[{i}].spacing_m"),
+                        format!("{spacing_m} m is larger than world '{}' ({w} x {h} m)", world.name()),
+                    ));
+                }
+                // Counted before the grid is made: a slip of the exponent must not fill memory.
+                let tags = (w / spacing_m).floor() * (h / spacing_m).floor();
+                if tags > MAX_GRID_TAGS {
+                    return Err(InputError::field(
+                        format!("study.layouts[{i}].spacing_m"),
+                        format!(
+                            "puts {tags:.0} tags on world '{}' ({w} x {h} m), more than {MAX_GRID_TAGS:.0}; \
+                             use a larger spacing",
+                            world.name()
+                        ),
+                    ));
+                }
             }
             for (k, t) in l.tags(world).iter().enumerate() {
                 if t[0] < b.min[0] || t[0] > b.max[0] || t[1] < b.min[1] || t[1] > b.max[1] {
@@ -567,7 +593,7 @@ impl LayoutSpec {
                         "spacing_m",
                         "number",
                         "m",
-                        "Distance between adjacent tags (no larger than the world).",
+                        "Distance between adjacent tags (no larger than the world, at most 100000 tags).",
                     ),
                 ],
                 "A square grid centred in the world's bounds (thesis 7.3.2).",
@@ -595,7 +621,7 @@ impl TrajectorySpec {
                 "Random",
                 &[
                     Field::required("name", "string", "", "Name in outputs."),
-                    Field::required("waypoints", "integer", "", "Random points after the start (at least 1)."),
+                    Field::required("waypoints", "integer", "", "Random points after the start (1 to 10000)."),
                     Field::required("speed_mps", "number", "m/s", "Peak speed of the Waypoints drive."),
                     Field::required("margin_m", "number", "m", "Distance kept from the world's bounds."),
                 ],
