@@ -155,3 +155,35 @@ fn a_random_trajectory_of_four_billion_waypoints_is_rejected() {
     let e = rejection("rfid_corridor.ron", "waypoints: 4,", "waypoints: 4294967296,");
     assert!(e.contains("study.trajectories[0].waypoints: must be at most 10000, got 4294967296"), "{e}");
 }
+
+#[test]
+fn an_authority_path_outside_the_world_is_rejected_before_it_is_sampled() {
+    // Found by fuzzing: a path starting at x = -4294967296 m put a landmark every metre along
+    // its 4e9 m (out of memory).
+    let e = rejection("authority_reading.ron", "start: (x_m: -9.0,", "start: (x_m: -4294967296,");
+    assert!(e.contains("study.path.start: (-4294967296, -7) m lies outside the world 'walker_lab'"), "{e}");
+    let e = rejection("authority_reading.ron", "(5.0, 7.0)]", "(5.0, 7e9)]");
+    assert!(e.contains("study.path.points[1]: (5, 7000000000) m lies outside"), "{e}");
+}
+
+#[test]
+fn a_placed_deployment_for_a_walker_that_hardly_moves_is_rejected() {
+    // Found by fuzzing: at speed_mps 1e-320 the route to cover had usize::MAX samples
+    // (a capacity overflow panic).
+    let e = rejection("authority_landmarks.ron", "speed_mps: 0.5,", "speed_mps: 1e-320,");
+    assert!(
+        e.contains(
+            "study.landmarks[1].at: the route (60.3 m walked at study.speed_mps, a sample every 0.2 s) takes inf"
+        ),
+        "{e}"
+    );
+    assert!(e.contains("more than 1000000; raise study.speed_mps"), "{e}");
+}
+
+#[test]
+fn an_authority_walker_period_beyond_the_engine_clock_is_located() {
+    // Found by fuzzing: this error of the walker's build named neither file nor line.
+    let e = rejection("authority_floor.ron", "odometry_period_s: 0.2", "odometry_period_s: 1e308");
+    assert!(e.starts_with("fuzz/authority_floor.ron:"), "{e}");
+    assert!(e.contains("study.body.odometry_period_s: must be a time the engine can count"), "{e}");
+}

@@ -21,7 +21,7 @@ pub mod placement;
 pub mod rfid;
 pub mod tracking;
 
-use crate::error::{InputError, Result};
+use crate::error::{Error, InputError, Result};
 use crate::output::Csv;
 use crate::schema::Experiment;
 use crate::setup::Prepared;
@@ -158,7 +158,7 @@ impl StudySpec {
     /// Checks what the study builds beyond [`Prepared`] without running it, and returns
     /// extra lines for `locus check`.
     pub fn check(&self, prepared: &Prepared) -> Result<Vec<String>> {
-        match self {
+        let lines = match self {
             StudySpec::Consistency(_) => consistency::check(prepared),
             StudySpec::Tracking(p) => Tracking::check(prepared, p),
             // Building the placement generates every path and clause: `check` stops at what
@@ -169,19 +169,33 @@ impl StudySpec {
             StudySpec::RfidMaps(p) => {
                 Ok(vec![format!("  {} rank map(s), posterior: {}", p.rank_maps.len(), p.posterior.is_some())])
             }
-        }
+        };
+        lines.map_err(|e| locate(prepared, e))
     }
 
     /// Runs `task` with this study's type.
     pub(crate) fn dispatch<T: StudyTask>(&self, prepared: &Prepared, task: T) -> Result<T::Output> {
-        match self {
+        let out = match self {
             StudySpec::Consistency(p) => task.with::<Consistency>(prepared, p),
             StudySpec::Tracking(p) => task.with::<Tracking>(prepared, p),
             StudySpec::Placement(p) => task.with::<Placement>(prepared, p),
             StudySpec::Authority(p) => task.with::<AuthorityStudy>(prepared, p),
             StudySpec::Rfid(p) => task.with::<Rfid>(prepared, p),
             StudySpec::RfidMaps(p) => task.with::<RfidMaps>(prepared, p),
+        };
+        out.map_err(|e| locate(prepared, e))
+    }
+}
+
+/// An error about a field of the experiment, located in its file (line and column) if the
+/// study did not do so; other errors, and ones about another file (a shard file) or a
+/// command-line option, pass unchanged.
+fn locate(prepared: &Prepared, e: Error) -> Error {
+    match e {
+        Error::Input(i) if i.file.is_none() && i.field.as_deref().is_some_and(|f| !f.starts_with("--")) => {
+            prepared.loaded.locate(i).into()
         }
+        other => other,
     }
 }
 

@@ -171,9 +171,12 @@ impl AuthorityStudy {
         .map_err(|e| prepared.loaded.locate(InputError::field(format!("study.{}", e.field), e.message)))?;
         let s = self.params.initial_sigma;
         let secs = |field: &str, v: f64| {
-            SimTime::from_secs_f64(v)
-                .map(SimTime::as_nanos)
-                .ok_or_else(|| Error::from(InputError::field(field, format!("must be a finite time, got {v} s"))))
+            SimTime::from_secs_f64(v).map(SimTime::as_nanos).ok_or_else(|| {
+                Error::from(InputError::field(
+                    field,
+                    format!("must be a time the engine can count in 64-bit nanoseconds, got {v} s"),
+                ))
+            })
         };
         Ok(RobotConfig {
             name: self.cell_name(c),
@@ -195,7 +198,10 @@ impl AuthorityStudy {
                     aruco: self.params.camera.clone(),
                     landmarks: self.landmarks[c.set].clone(),
                     rgbd: None,
-                    reading_period_ns: secs("study.reading_periods_s", self.params.reading_periods_s[c.period])?,
+                    reading_period_ns: secs(
+                        &format!("study.reading_periods_s[{}]", c.period),
+                        self.params.reading_periods_s[c.period],
+                    )?,
                 }),
                 ..Sensors::default()
             },
@@ -266,8 +272,21 @@ impl Study for AuthorityStudy {
 
     fn build(prepared: &Prepared, params: &AuthorityParams, _plan: Option<()>) -> Result<Self> {
         let located = |e: InputError| -> Error { prepared.loaded.locate(e).into() };
-        let path = params.path.build().map_err(located)?;
         let world: &World = &prepared.world;
+        // Before the path is sampled (landmarks along it, the placement's clauses): a path
+        // far outside the world would be billions of samples.
+        let b = world.bounds();
+        let points = std::iter::once(("study.path.start".to_string(), params.path.start.position()))
+            .chain(params.path.points.iter().enumerate().map(|(i, p)| (format!("study.path.points[{i}]"), *p)));
+        for (field, p) in points {
+            if !b.contains(p) {
+                return Err(located(InputError::field(
+                    field,
+                    format!("({}, {}) m lies outside the world '{}'", p[0], p[1], world.name()),
+                )));
+            }
+        }
+        let path = params.path.build().map_err(located)?;
         let mut landmarks = Vec::with_capacity(params.landmarks.len());
         for (k, set) in params.landmarks.iter().enumerate() {
             let points = match &set.at {
@@ -278,7 +297,6 @@ impl Study for AuthorityStudy {
                         .map_err(|m| located(InputError::field(format!("study.landmarks[{k}].at"), m)))?
                 }
             };
-            let b = world.bounds();
             if let Some(i) = points
                 .iter()
                 .position(|p| !(b.min[0] <= p[0] && p[0] <= b.max[0] && b.min[1] <= p[1] && p[1] <= b.max[1]))
@@ -547,10 +565,15 @@ impl AuthorityStudy {
     }
 }
 
+/// Most samples of the route a `Placed` deployment covers (100 km at the thesis's 0.5 m/s and
+/// 0.2 s odometry).
+const MAX_ROUTE_SAMPLES: f64 = 1e6;
+
 /// The placement study's deployment for the route (thesis ch. 4 on one path): candidates on a
 /// lattice, the clauses of the route walked at the users' speed and sampled at the encoder
 /// period (the NBE grows from `N` until `u_p > xi`), and the greedy cover with one landmark
 /// per clause, pruned of redundant picks.
+
 fn placed(
     world: &World,
     params: &AuthorityParams,
@@ -563,7 +586,16 @@ fn placed(
     let Body::FriWalk(fw) = &params.body else { return Err("the walker must be a FriWalk".into()) };
     let dt_s = fw.odometry_period_s;
     let step_m = params.speed_mps * dt_s;
-    let n = (path.length_m() / step_m).floor() as usize;
+    // Counted before sampling: a walker at 1e-320 m/s would make the route endless.
+    let n = (path.length_m() / step_m).floor();
+    if n.is_nan() || n > MAX_ROUTE_SAMPLES {
+        return Err(format!(
+            "the route ({:.1} m walked at study.speed_mps, a sample every {dt_s} s) takes {n:.0} samples, \
+             more than {MAX_ROUTE_SAMPLES:.0}; raise study.speed_mps",
+            path.length_m()
+        ));
+    }
+    let n = n as usize;
     let samples = (0..=n)
         .map(|k| {
             let p = path.at(k as f64 * step_m).pose;
