@@ -367,6 +367,55 @@ fn merge_of_shards_of_different_experiments_is_rejected() {
     assert_bad_input(root(), &["merge", s(&a), s(&b)], &[s(&b.join("shard.json")), "different experiment"]);
 }
 
+/// Shards `i/count` of the quick quickstart in `dir/s<i>`.
+fn quick_shards(dir: &Path, count: usize) -> Vec<PathBuf> {
+    (0..count)
+        .map(|i| {
+            let d = dir.join(format!("s{i}"));
+            let shard = format!("{i}/{count}");
+            exec_ok(root(), &["run", "experiments/quickstart.ron", "--quick", "--shard", &shard, "--out", s(&d)]);
+            d
+        })
+        .collect()
+}
+
+#[test]
+fn merge_of_a_damaged_or_edited_shard_file_is_rejected_naming_it() {
+    // Found by fuzzing: a shard whose records were changed (a length, a digit) passed the
+    // fingerprint and the consistency report indexed past a track's end (a panic). Shard
+    // files now end with a checksum of their text.
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let d = quick_shards(tmp.path(), 2);
+    let file = d[1].join("shard.json");
+    let whole = std::fs::read_to_string(&file).expect("shard.json");
+    assert!(whole.contains(r#","checksum":""#) && whole.ends_with("\"}"), "sealed: {}", &whole[whole.len() - 40..]);
+    let at = whole.find(r#""sq_err_xy":["#).expect("a track") + r#""sq_err_xy":["#.len();
+    for edited in [
+        format!("{}{}", &whole[..at], &whole[at..].replacen(',', "],\"x\":[", 1)),
+        format!("{}9{}", &whole[..at], &whole[at + 1..]),
+        whole[..whole.len() / 2].to_string(),
+        whole.replace(r#""quick":true"#, r#""quick":false"#),
+    ] {
+        std::fs::write(&file, &edited).expect("write");
+        let e = assert_bad_input(root(), &["merge", s(&d[0]), s(&d[1])], &[s(&file)]);
+        assert!(e.contains("checksum does not match") || e.contains("not a locus shard file"), "{e}");
+    }
+    // An older format is named as such, not as damage.
+    std::fs::write(&file, whole.replace("locus-shard-3", "locus-shard-2")).expect("write");
+    assert_bad_input(root(), &["merge", s(&d[0]), s(&d[1])], &[s(&file), "unsupported shard format"]);
+}
+
+#[test]
+fn merge_of_overlapping_or_incomplete_shards_names_a_shard_file() {
+    // Found by fuzzing: these messages named no file.
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let d = quick_shards(tmp.path(), 2);
+    let (f0, f1) = (d[0].join("shard.json"), d[1].join("shard.json"));
+    assert_bad_input(root(), &["merge", s(&d[0]), s(&d[0])], &[s(&f0), "are also in shard file", s(&f0)]);
+    assert_bad_input(root(), &["merge", s(&d[1])], &[s(&f1), "starts at run 2, but runs 0..2 are in no shard given"]);
+    assert_bad_input(root(), &["merge", s(&d[0])], &[s(&f0), "end at run 2, and runs 2..4 are in none"]);
+}
+
 #[test]
 fn robot_names_that_are_paths_are_rejected() {
     // The experiment name is restricted to letters, digits, '_' and '-' because it names the

@@ -38,9 +38,14 @@ impl Shard {
     /// The runs of this shard out of `runs`: a contiguous block, so shard outputs concatenate
     /// in run order.
     pub fn runs(&self, runs: usize) -> std::ops::Range<usize> {
-        let start = runs * self.index / self.count;
-        let end = runs * (self.index + 1) / self.count;
-        start..end
+        // In 128 bits: a shard file read back may hold any index (checked by `is_valid`).
+        let at = |i: usize| (runs as u128 * i as u128 / self.count.max(1) as u128) as usize;
+        at(self.index)..at(self.index.saturating_add(1))
+    }
+
+    /// `0 <= index < count`, as [`Shard::parse`] makes it.
+    fn is_valid(&self) -> bool {
+        self.index < self.count
     }
 }
 
@@ -89,22 +94,47 @@ struct ShardFile<P, R> {
     records: Vec<R>,
 }
 
-// 2: shard files carry the study's plan.
-const SHARD_FORMAT: &str = "locus-shard-2";
+// 2: shard files carry the study's plan. 3: and end with a checksum.
+const SHARD_FORMAT: &str = "locus-shard-3";
 /// Name of the shard file inside a shard's output directory.
 pub const SHARD_FILE: &str = "shard.json";
 
 /// A stable fingerprint of the experiment text and mode, so shards of different experiments
 /// (or of a quick and a full run) are never merged.
 fn fingerprint(source: &str, quick: bool, overrides: &Overrides) -> String {
-    // FNV-1a 64: stable across platforms and Rust versions.
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let extra = format!("{quick}{overrides:?}");
-    for b in source.bytes().chain(extra.bytes()) {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    format!("{:016x}", fnv1a(source.bytes().chain(extra.bytes())))
+}
+
+/// FNV-1a 64: stable across platforms and Rust versions.
+fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    bytes.into_iter().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// A shard file ends with its checksum, `,"checksum":"<16 hex digits>"}`: the FNV-1a 64 of
+/// the text before it with its closing brace, that is of the file as it was before sealing.
+/// It tells a truncated, damaged or edited file from a whole one; the records and plan of a
+/// file that passes are the ones the run computed, so `merge` may trust their shapes.
+const CHECKSUM_KEY: &[u8] = b",\"checksum\":\"";
+
+/// `json` (a JSON object) with its checksum as the last member.
+fn seal(mut json: Vec<u8>) -> Vec<u8> {
+    let sum = format!("{:016x}", fnv1a(json.iter().copied()));
+    json.pop(); // the closing brace
+    json.extend_from_slice(CHECKSUM_KEY);
+    json.extend_from_slice(sum.as_bytes());
+    json.extend_from_slice(b"\"}");
+    json
+}
+
+/// Whether `text` ends with the checksum of the rest (see [`seal`]).
+fn is_sealed(text: &[u8]) -> bool {
+    let tail = CHECKSUM_KEY.len() + 16 + 2;
+    let Some(at) = text.len().checked_sub(tail) else { return false };
+    let (body, seal) = text.split_at(at);
+    let Some(hex) = seal.strip_prefix(CHECKSUM_KEY).and_then(|r| r.strip_suffix(b"\"}")) else { return false };
+    std::str::from_utf8(hex).ok().and_then(|h| u64::from_str_radix(h, 16).ok())
+        == Some(fnv1a(body.iter().copied().chain([b'}'])))
 }
 
 /// Runs `prepared` and writes its outputs into `out_dir`.
@@ -152,7 +182,7 @@ fn run_study<S: Study>(study: &S, prepared: &Prepared, out_dir: &Path, mut opts:
             records,
         };
         let text = serde_json::to_vec(&file).map_err(|e| Error::Run(format!("serialising shard: {e}")))?;
-        output::write_atomic(&out_dir.join(SHARD_FILE), &text)?;
+        output::write_atomic(&out_dir.join(SHARD_FILE), &seal(text))?;
         files.push(PathBuf::from(SHARD_FILE));
     } else {
         let report = study.report(prepared, &records)?;
@@ -310,15 +340,25 @@ pub fn merge(dirs: &[PathBuf], out_dir: Option<&Path>) -> Result<(PathBuf, Vec<P
         })?;
         let v: serde_json::Value = serde_json::from_slice(&text)
             .map_err(|e| Error::Input(InputError::msg(format!("not a locus shard file: {e}")).in_file(&path)))?;
+        if v.get("format").and_then(|f| f.as_str()) != Some(SHARD_FORMAT) {
+            return Err(InputError::msg(format!(
+                "unsupported shard format (expected {SHARD_FORMAT}; run the shard again with this locus)"
+            ))
+            .in_file(&path)
+            .into());
+        }
+        if !is_sealed(&text) {
+            return Err(InputError::msg(
+                "its checksum does not match its contents: the file was damaged or edited after `locus run --shard` \
+                 wrote it; run that shard again",
+            )
+            .in_file(&path)
+            .into());
+        }
         shards.push((path, v));
     }
     let head = &shards[0].1;
     let get_str = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_str()).map(str::to_string);
-    if get_str(head, "format").as_deref() != Some(SHARD_FORMAT) {
-        return Err(InputError::msg(format!("unsupported shard format (expected {SHARD_FORMAT})"))
-            .in_file(&shards[0].0)
-            .into());
-    }
     let source = get_str(head, "source").unwrap_or_default();
     let origin = PathBuf::from(get_str(head, "origin").unwrap_or_default());
     let base = PathBuf::from(get_str(head, "base_dir").unwrap_or_default());
@@ -353,11 +393,17 @@ fn merge_study<S: Study>(
 ) -> Result<(PathBuf, Vec<PathBuf>)> {
     let total = prepared.experiment.runs;
     let fp = fingerprint(&prepared.loaded.source, prepared.quick, &prepared.loaded.overrides);
-    let mut parts: Vec<(usize, Vec<S::Run>)> = Vec::new();
+    let mut parts: Vec<(usize, Vec<S::Run>, PathBuf)> = Vec::new();
     let mut plan: Option<(usize, S::Plan)> = None;
+    let last_path = shards.last().map(|(p, _)| p.clone()).unwrap_or_default();
     for (path, v) in shards {
         let f: ShardFile<S::Plan, S::Run> = serde_json::from_value(v)
             .map_err(|e| Error::Input(InputError::msg(format!("malformed shard file: {e}")).in_file(&path)))?;
+        if !f.shard.is_valid() {
+            return Err(InputError::msg(format!("shard {}/{} is not I/N with I < N", f.shard.index, f.shard.count))
+                .in_file(&path)
+                .into());
+        }
         if f.fingerprint != fp || f.runs != total {
             return Err(InputError::msg(
                 "this shard belongs to a different experiment, seed or mode than the first one",
@@ -377,28 +423,40 @@ fn merge_study<S: Study>(
         }
         // A shard of more shards than runs holds none; it covers nothing.
         if !f.records.is_empty() {
-            parts.push((f.first_run, f.records));
+            parts.push((f.first_run, f.records, path));
         }
     }
     let plan = plan.map(|(_, p)| p);
     let study = S::build(prepared, params, plan)?;
     parts.sort_by_key(|p| p.0);
     let mut records = Vec::with_capacity(total);
-    for (first, recs) in parts {
-        if first != records.len() {
+    let mut previous: Option<PathBuf> = None;
+    for (first, recs, path) in parts {
+        let covered = records.len();
+        if first < covered {
+            let other = previous.as_deref().unwrap_or(Path::new("?")).display().to_string();
             return Err(InputError::msg(format!(
-                "shards do not cover the runs exactly once: expected a shard starting at run {}, got one starting at run {first}",
-                records.len()
+                "its runs from {first} are also in shard file {other}: the shards do not cover the runs exactly once"
             ))
+            .in_file(&path)
+            .into());
+        }
+        if first > covered {
+            return Err(InputError::msg(format!(
+                "starts at run {first}, but runs {covered}..{first} are in no shard given; pass every shard directory"
+            ))
+            .in_file(&path)
             .into());
         }
         records.extend(recs);
+        previous = Some(path);
     }
     if records.len() != total {
+        let covered = records.len();
         return Err(InputError::msg(format!(
-            "shards cover {} of {total} runs; pass every shard directory",
-            records.len()
+            "the shards given end at run {covered}, and runs {covered}..{total} are in none; pass every shard directory"
         ))
+        .in_file(previous.unwrap_or(last_path))
         .into());
     }
     let out = out_dir.map(Path::to_path_buf).unwrap_or_else(|| default_out_dir(&prepared.experiment.name));
