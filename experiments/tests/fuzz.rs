@@ -101,7 +101,7 @@ fn mutated_experiments_are_accepted_or_rejected_with_their_position() {
         let (name, src, base) = &seeds[k];
         (name.clone(), apply(src, &m), base.clone(), quick)
     });
-    fuzz("experiments/experiment_ron", 600, strategy, |(name, text, base, quick)| {
+    fuzz("experiments/experiment_ron", 3000, strategy, |(name, text, base, quick)| {
         check(&Path::new("fuzz").join(name), text, base, *quick)
     });
 }
