@@ -202,7 +202,7 @@ fn merges_of_mixed_and_damaged_shards_succeed_or_are_rejected_naming_a_file() {
                     return Err(format!("a rejected merge wrote {}: {err}", out.display()));
                 }
                 // Which check stopped it, for the tally.
-                const WHY: [(&str, &str); 8] = [
+                const WHY: [(&str, &str); 9] = [
                     ("cannot read shard file", "rejected: no shard file"),
                     ("not a locus shard file", "rejected: not JSON"),
                     ("unsupported shard format", "rejected: format"),
@@ -211,6 +211,7 @@ fn merges_of_mixed_and_damaged_shards_succeed_or_are_rejected_naming_a_file() {
                     ("in no shard given", "rejected: runs missing"),
                     ("are in none", "rejected: runs missing"),
                     ("are also in shard file", "rejected: runs twice"),
+                    ("malformed shard file", "rejected: malformed"),
                 ];
                 Ok(WHY.iter().find(|(k, _)| err.contains(k)).map_or("rejected: other", |(_, label)| label))
             }

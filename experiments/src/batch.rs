@@ -397,19 +397,23 @@ fn merge_study<S: Study>(
     let mut plan: Option<(usize, S::Plan)> = None;
     let last_path = shards.last().map(|(p, _)| p.clone()).unwrap_or_default();
     for (path, v) in shards {
+        // Before its plan and records are read as this study's: another study's would
+        // otherwise be reported as a malformed file.
+        if v.get("fingerprint").and_then(|f| f.as_str()) != Some(fp.as_str())
+            || v.get("runs").and_then(|r| r.as_u64()) != Some(total as u64)
+        {
+            return Err(InputError::msg(
+                "this shard belongs to a different experiment, seed or mode than the first one",
+            )
+            .in_file(&path)
+            .into());
+        }
         let f: ShardFile<S::Plan, S::Run> = serde_json::from_value(v)
             .map_err(|e| Error::Input(InputError::msg(format!("malformed shard file: {e}")).in_file(&path)))?;
         if !f.shard.is_valid() {
             return Err(InputError::msg(format!("shard {}/{} is not I/N with I < N", f.shard.index, f.shard.count))
                 .in_file(&path)
                 .into());
-        }
-        if f.fingerprint != fp || f.runs != total {
-            return Err(InputError::msg(
-                "this shard belongs to a different experiment, seed or mode than the first one",
-            )
-            .in_file(&path)
-            .into());
         }
         if f.records.len() != f.shard.runs(total).len() || f.first_run != f.shard.runs(total).start {
             return Err(InputError::msg("shard file is incomplete").in_file(&path).into());
