@@ -591,6 +591,19 @@ impl ArucoCamera {
     /// (`world.line_of_sight(camera position, landmark)`), as ascending indices into
     /// `index.points()`. `out` is cleared first, so one buffer can serve every call.
     pub fn visible(&self, world: &World, index: &LandmarkIndex, body: &Pose, out: &mut Vec<u32>) {
+        self.visible_with(index, body, out, |_, origin, p| world.line_of_sight(origin, p));
+    }
+
+    /// [`ArucoCamera::visible`] with the line-of-sight test supplied:
+    /// `line_of_sight(landmark index, camera position, landmark)` is asked only for landmarks
+    /// inside the SDA (e.g. a cache of `World::line_of_sight` for a moving camera).
+    pub fn visible_with(
+        &self,
+        index: &LandmarkIndex,
+        body: &Pose,
+        out: &mut Vec<u32>,
+        mut line_of_sight: impl FnMut(u32, [f64; 2], [f64; 2]) -> bool,
+    ) {
         out.clear();
         let cam = self.mount.camera_pose(body);
         if !cam.is_finite() {
@@ -600,7 +613,7 @@ impl ArucoCamera {
         let slope = self.sda.half_slope();
         let origin = cam.position();
         index.for_each_near(&self.sda.world_bounds(&cam), |i, p| {
-            if self.sda.contains_local_with(frame.to_local(p), slope) && world.line_of_sight(origin, p) {
+            if self.sda.contains_local_with(frame.to_local(p), slope) && line_of_sight(i, origin, p) {
                 out.push(i);
             }
         });

@@ -7,6 +7,7 @@
 //! - [`paths`] holds timed paths; [`ewap`] loads the ETH pedestrian dataset into them;
 //!   [`pathgen`] generates synthetic path sets (planner, straight corridor, social force).
 //! - [`candidates`] builds candidate landmark lattices over the free floor.
+//! - [`sight`] caches line-of-sight answers for a moving origin, exactly.
 //!
 //! Coordinates are metres in the world frame W (x right, y up); points are `[x, y]`.
 #![warn(missing_docs)]
@@ -19,6 +20,7 @@ pub mod map;
 pub mod pathgen;
 pub mod paths;
 mod polygon;
+pub mod sight;
 pub mod world;
 
 pub use error::WorldError;

@@ -31,7 +31,7 @@ use crate::paths::RecordedPath;
 use crate::world::World;
 
 pub use corridor::corridor_straight_paths;
-pub use planner::{PathPlanner, PlannerConfig, planner_paths, planner_paths_with};
+pub use planner::{PathPlanner, PlannerConfig, planner_paths, planner_paths_range, planner_paths_with};
 pub use social_force::{SIMULATION_STEP_S, SocialForceParams, social_force_paths, social_force_paths_with};
 
 /// Everything that can go wrong while generating a path set. Messages name the parameter or

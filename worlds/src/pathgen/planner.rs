@@ -159,6 +159,20 @@ pub fn planner_paths_with(
     dt_s: f64,
     config: &PlannerConfig,
 ) -> Result<Vec<RecordedPath>, PathGenError> {
+    planner_paths_range(world, 0..count, seed, speed_mps, dt_s, config)
+}
+
+/// The paths of indices `range` of [`planner_paths_with`]'s set (path `k` is the same path
+/// whatever the range), so that a caller can split a large set over threads. Each call
+/// builds its own planner.
+pub fn planner_paths_range(
+    world: &World,
+    range: std::ops::Range<usize>,
+    seed: u64,
+    speed_mps: f64,
+    dt_s: f64,
+    config: &PlannerConfig,
+) -> Result<Vec<RecordedPath>, PathGenError> {
     check_positive("speed_mps", speed_mps)?;
     check_positive("dt_s", dt_s)?;
     config.check()?;
@@ -167,8 +181,8 @@ pub fn planner_paths_with(
         return Err(PathGenError::TooFewRooms { world: world.name().to_string(), rooms: n_rooms });
     }
     let mut planner = PathPlanner::new(world, config)?;
-    let mut paths = Vec::with_capacity(count);
-    for k in 0..count {
+    let mut paths = Vec::with_capacity(range.len());
+    for k in range {
         let mut rng = stream(seed, k as u64);
         let mut last = String::new();
         let mut found = None;
