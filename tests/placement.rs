@@ -63,6 +63,17 @@ fn a_target_below_the_fix_uncertainty_is_rejected() {
 }
 
 #[test]
+fn an_unbuilt_solver_and_a_zero_node_budget_are_rejected() {
+    let at = "detection_confidence: 0.95,";
+    if !cfg!(feature = "highs") {
+        let (_d, f) = variant_of(CORRIDOR, at, "detection_confidence: 0.95,\n        exact_solver: Highs,");
+        assert_rejected(&["run", &f], &["bad.ron:", "study.exact_solver", "--features highs"]);
+    }
+    let (_d, f) = variant_of(CORRIDOR, at, "detection_confidence: 0.95,\n        exact_node_limit: 0,");
+    assert_rejected(&["run", &f], &["study.exact_node_limit", "between 1 and"]);
+}
+
+#[test]
 fn an_empty_path_set_is_rejected() {
     let (_d, f) = variant_of(CORRIDOR, "paths: Corridor(count: 100),", "paths: Corridor(count: 0),");
     assert_rejected(&["run", &f], &["study.paths", "empty"]);
@@ -108,6 +119,13 @@ fn corridor_rgbd_reduces_the_landmarks_for_every_n() {
         for s in [a, b] {
             let exact = f(s, &["exact_minimum"]);
             assert!(f(s, &["lp_lower_bound_m_b"]) <= exact + 1e-6 && exact <= f(s, &["greedy"]), "{s}");
+            // The local search never does worse than greedy nor better than the optimum, and
+            // the gaps are what the counts say.
+            let local = f(s, &["local_search"]);
+            assert!(exact <= local && local <= f(s, &["greedy"]), "{s}");
+            assert_eq!(f(s, &["greedy_gap_to_optimum"]), f(s, &["greedy"]) - exact, "{s}");
+            assert_eq!(f(s, &["local_search_gap_to_optimum"]), local - exact, "{s}");
+            assert_eq!(s["exact_status"], "optimal");
         }
     }
     // Counts grow with n (Table 4.6's rows).
@@ -143,6 +161,9 @@ fn floor_greedy_between_bounds_and_better_than_random() {
     if let Some(e) = s["exact_minimum"].as_f64() {
         assert!(lo <= e + 1e-6 && e <= g, "exact {e}");
     }
+    // The proven bound brackets the optimum from below, whatever the budget left.
+    let (bound, local) = (f(s, &["exact_lower_bound"]), f(s, &["local_search"]));
+    assert!((lo - 1e-6).ceil() <= bound && bound <= local && local <= g, "{s}");
     assert_eq!(f(s, &["paths_meeting_xi_by_clauses"]), 1.0);
     let nc = f(&sm, &["metrics", "candidates"]);
     for r in sm["metrics"]["random_baseline"].as_array().expect("random") {

@@ -8,10 +8,11 @@
 //! the thesis.
 
 use std::hint::black_box;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use locus_experiments::studies::placement::CoverProblem;
+use locus_experiments::studies::placement::solver::Microlp;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -123,8 +124,12 @@ fn report(name: &str, p: &CoverProblem, with_lp: bool) {
         }
         if n == 1 {
             let t = Instant::now();
-            let exact = r.exact(n, Duration::from_secs(20));
-            eprintln!("  n={n}: exact within 20 s: {:?} after {:.2?}", exact.map(|e| e.map(|s| s.len())), t.elapsed());
+            let exact = r.exact(n, &greedy, 2000, &Microlp);
+            eprintln!(
+                "  n={n}: exact within 2000 nodes: {:?} after {:.2?}",
+                exact.map(|e| (e.best.map(|b| b.len()), e.lower_bound, e.optimal, e.nodes)),
+                t.elapsed()
+            );
         }
     }
 }

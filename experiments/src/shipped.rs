@@ -12,6 +12,8 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("placement_corridor.ron", include_str!("../placement_corridor.ron")),
     ("placement_floor.ron", include_str!("../placement_floor.ron")),
     ("placement_floor_rgbd.ron", include_str!("../placement_floor_rgbd.ron")),
+    ("placement_floor_thesis.ron", include_str!("../placement_floor_thesis.ron")),
+    ("placement_floor_rgbd_thesis.ron", include_str!("../placement_floor_rgbd_thesis.ron")),
     ("placement_ewap.ron", include_str!("../placement_ewap.ron")),
     ("placement_ewap_r8.ron", include_str!("../placement_ewap_r8.ron")),
     ("authority_reading.ron", include_str!("../authority_reading.ron")),

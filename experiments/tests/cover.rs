@@ -1,8 +1,7 @@
 //! Integration tests of the set-cover placement algorithms (thesis 4.3, 4.6.2): bound relations
 //! against a brute-force minimum, the subset reduction, n-covers, and the CPLEX LP export.
 
-use std::time::Duration;
-
+use locus_experiments::studies::placement::solver::Microlp;
 use locus_experiments::studies::placement::{CoverProblem, LpSolution};
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
@@ -48,10 +47,16 @@ proptest! {
     fn bounds_bracket_the_exact_minimum(seed in any::<u64>(), nc in 2usize..=12, n_clauses in 1usize..=14, n in 1u32..=3) {
         let p = random_problem(seed, nc, n_clauses, 6);
         let lp = p.lp_relaxation(n).unwrap();
-        let exact = p.exact(n, Duration::from_secs(30)).unwrap().expect("a 12-variable MILP is proven in far under 30 s");
         let greedy = p.greedy(n);
+        let outcome = p.exact(n, &greedy, 100_000, &Microlp).unwrap();
+        prop_assert!(outcome.optimal, "a 12-variable MILP is proven in far under 100000 nodes: {:?}", outcome);
+        let exact = outcome.best.clone().unwrap();
+        prop_assert_eq!(outcome.lower_bound, exact.len());
         let rounded = p.round(&lp, n);
         let brute = brute_force_minimum(&p, n);
+        let local = p.local_search(&greedy, n, 50);
+        prop_assert_eq!(p.uncovered(&local, n), 0);
+        prop_assert!(brute <= local.len() && local.len() <= p.prune(&greedy, n).len());
         prop_assert_eq!(exact.len(), brute);
         for chosen in [&exact, &greedy, &rounded] {
             prop_assert_eq!(p.uncovered(chosen, n), 0);
@@ -215,20 +220,103 @@ fn cplex_lp_round_trips_through_a_simple_reader() {
 }
 
 #[test]
-fn exact_reports_none_when_the_limit_is_hit() {
-    // 200 candidates, 600 random clauses: far from provable before a zero time budget ends.
+fn exact_reports_the_start_and_a_bound_when_the_budget_runs_out() {
+    // 200 candidates, 600 random clauses: far from provable in one node.
     let p = random_problem(5, 200, 600, 12);
-    assert_eq!(p.exact(1, Duration::ZERO).unwrap(), None);
+    let greedy = p.greedy(1);
+    let out = p.exact(1, &greedy, 1, &Microlp).unwrap();
+    assert!(!out.optimal, "{out:?}");
+    let best = out.best.clone().expect("the greedy start is kept as the incumbent");
+    assert_eq!(p.uncovered(&best, 1), 0);
+    assert!(best.len() <= greedy.len());
+    let lp = p.lp_relaxation(1).unwrap();
+    assert!(
+        out.lower_bound as f64 >= lp.objective - 1.0 && out.lower_bound < best.len(),
+        "{out:?} m_b {}",
+        lp.objective
+    );
+    // The same budget gives the same answer: nothing depends on the clock.
+    assert_eq!(p.exact(1, &greedy, 1, &Microlp).unwrap(), out);
+}
+
+#[test]
+fn local_search_improves_on_the_greedy_where_it_can() {
+    // Random instances where greedy is not optimal: the local search never does worse than
+    // the pruned greedy and over 20 instances is strictly better on some.
+    let mut better = 0;
+    for seed in 0..20 {
+        let p = random_problem(seed, 60, 150, 8);
+        let greedy = p.prune(&p.greedy(1), 1);
+        let local = p.local_search(&greedy, 1, 100);
+        assert_eq!(p.uncovered(&local, 1), 0);
+        assert!(local.len() <= greedy.len());
+        better += usize::from(local.len() < greedy.len());
+        assert_eq!(p.local_search(&greedy, 1, 100), local, "deterministic");
+    }
+    assert!(better > 0, "the swaps never improved a random greedy cover");
 }
 
 #[test]
 fn exact_proves_medium_instances_and_beats_or_ties_greedy() {
     let p = random_problem(3, 40, 80, 6);
-    let exact = p.exact(2, Duration::from_secs(60)).unwrap().expect("40 binaries prove quickly");
+    let out = p.exact(2, &p.greedy(2), 100_000, &Microlp).unwrap();
+    assert!(out.optimal, "40 binaries prove quickly: {out:?}");
+    let exact = out.best.unwrap();
     let lp: LpSolution = p.lp_relaxation(2).unwrap();
     assert_eq!(p.uncovered(&exact, 2), 0);
     assert!(lp.objective <= exact.len() as f64 + LP_TOL);
     assert!(exact.len() <= p.greedy(2).len());
     // An integral optimum is at least the LP bound rounded up.
     assert!(exact.len() as f64 >= (lp.objective - LP_TOL).ceil());
+}
+
+/// HiGHS and microlp prove the same minimum wherever both prove one, and neither's proven lower
+/// bound exceeds the other's cover: on random instances and on a placement instance of the
+/// floor (40 planner paths at 100 Hz, thesis Table 4.2, the shipped lattice).
+#[cfg(feature = "highs")]
+#[test]
+fn highs_and_microlp_agree_where_both_prove_an_optimum() {
+    use locus_experiments::studies::placement::clauses::{Platform, path_clauses};
+    use locus_experiments::studies::placement::solver::Highs;
+    use locus_robots::kinematics::{Body, FriWalk};
+    use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
+    use locus_worlds::{World, candidates, pathgen};
+
+    let mut problems: Vec<CoverProblem> = (0..24).map(|seed| random_problem(seed, 80, 220, 10)).collect();
+    let world = World::builtin("floor").expect("floor");
+    let body = Body::FriWalk(FriWalk {
+        sigma_v2_m2ps2: 0.09,
+        sigma_omega2_rad2ps2: 0.64,
+        sigma_v_omega: 0.0,
+        odometry_period_s: 0.01,
+        ..FriWalk::default()
+    });
+    let camera = ArucoCamera::table_4_2();
+    let (r_in, _) = camera.sda.inscribed_circle();
+    let cands = candidates::lattice(&world, candidates::spacing_for_sda(r_in), &[], None).expect("lattice");
+    let index = LandmarkIndex::new(&cands, 4.0);
+    let platform = Platform { body: &body, camera: &camera, rgbd: None, xi_m: 0.8, dt_s: 0.01 };
+    let paths = pathgen::planner_paths(&world, 40, 44, 1.0, 0.01).expect("paths");
+    let clauses: Vec<Vec<u32>> =
+        paths.iter().flat_map(|p| path_clauses(&world, &platform, &index, p).clauses).collect();
+    let mut floor = CoverProblem::new(cands.len(), clauses).expect("clauses");
+    floor.reduce();
+    problems.push(floor);
+    let mut both = 0;
+    for (i, p) in problems.iter().enumerate() {
+        for n in [1, 2] {
+            let start = p.local_search(&p.greedy(n), n, 50);
+            let a = p.exact(n, &start, 20_000, &Microlp).unwrap();
+            let b = p.exact(n, &start, 20_000, &Highs).unwrap();
+            let (ab, bb) = (a.best.as_ref().expect("seeded").len(), b.best.as_ref().expect("seeded").len());
+            assert!(a.lower_bound <= bb && b.lower_bound <= ab, "problem {i}, n {n}: {a:?} vs {b:?}");
+            if a.optimal && b.optimal {
+                assert_eq!(ab, bb, "problem {i}, n {n}");
+                both += 1;
+            }
+            // One thread, a fixed seed and a node budget: the same answer every time.
+            assert_eq!(p.exact(n, &start, 20_000, &Highs).unwrap(), b);
+        }
+    }
+    assert!(both >= 40, "both proved only {both} of {} optima", 2 * problems.len());
 }

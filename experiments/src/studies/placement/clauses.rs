@@ -31,6 +31,7 @@ use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
 use locus_sensors::rgbd::RgbdCamera;
 use locus_worlds::pathgen::sample_poses;
 use locus_worlds::paths::RecordedPath;
+use locus_worlds::sight::SightCache;
 use locus_worlds::{Pose, World};
 use nalgebra::{DMatrix, Matrix2, Matrix3, Vector2};
 
@@ -63,77 +64,154 @@ pub struct Platform<'a> {
     pub dt_s: f64,
 }
 
-/// Prefix sums of the position-block terms of `sum_j S(p_k - q_j) Q_j S(p_k - q_j)^T`, with
-/// `q_j = p_{j+1}` the position after step `j`, `u_j = (-q_y, q_x)`.
+/// A symmetric 2x2 matrix `[xx, xy; xy, yy]`.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sym {
+    xx: f64,
+    xy: f64,
+    yy: f64,
+}
+
+impl Sym {
+    /// `a b^T + b a^T`.
+    fn sym_outer(a: Vector2<f64>, b: Vector2<f64>) -> Sym {
+        Sym { xx: 2.0 * a.x * b.x, xy: a.x * b.y + a.y * b.x, yy: 2.0 * a.y * b.y }
+    }
+    /// The symmetric part of `m`.
+    fn of(m: &Matrix2<f64>) -> Sym {
+        Sym { xx: m[(0, 0)], xy: 0.5 * (m[(0, 1)] + m[(1, 0)]), yy: m[(1, 1)] }
+    }
+    fn outer(a: Vector2<f64>) -> Sym {
+        Sym { xx: a.x * a.x, xy: a.x * a.y, yy: a.y * a.y }
+    }
+    fn scaled(self, f: f64) -> Sym {
+        Sym { xx: f * self.xx, xy: f * self.xy, yy: f * self.yy }
+    }
+}
+
+impl std::ops::Add for Sym {
+    type Output = Sym;
+    fn add(self, o: Sym) -> Sym {
+        Sym { xx: self.xx + o.xx, xy: self.xy + o.xy, yy: self.yy + o.yy }
+    }
+}
+
+impl std::ops::Sub for Sym {
+    type Output = Sym;
+    fn sub(self, o: Sym) -> Sym {
+        Sym { xx: self.xx - o.xx, xy: self.xy - o.xy, yy: self.yy - o.yy }
+    }
+}
+
+/// The position block of `P(s -> k) = S(p_k - p_s) N S^T + sum_{j=s}^{k-1} S(p_k - q_j) Q_j S^T`
+/// (`q_j = p_{j+1}` the position after step `j`) for any pair `(s, k)` in O(1).
+///
+/// With `w_k = (-y_k, x_k)` the shear's column and `u_j = w(q_j)`, the block is a quadratic
+/// form in `w_k` whose coefficients are prefix sums over `j`. Split into what depends on `k`
+/// alone and on `s` alone,
+/// `P_xy(s, k) = K_k + T_s + (w_k g_s^T + g_s w_k^T) + alpha_s w_k w_k^T`, with
+///
+/// - `K_k = Qxy_k + sym(w_k C_k) - sym(UC_k) + q_k w_k w_k^T - sym(w_k QU_k) + QUU_k`,
+/// - `T_s = N_xy - sym(w_s c_N) + N_thth w_s w_s^T - Qxy_s + sym(UC_s) - QUU_s`,
+/// - `g_s = c_N - N_thth w_s - C_s + QU_s`, `alpha_s = N_thth - q_s`,
+///
+/// where the capitals are prefix sums up to the step before (`Qxy`: position blocks of `Q_j`,
+/// `C`: its position-heading column, `q`: its heading variance, `UC = sum u_j C_j^T`,
+/// `QU = sum q_j u_j`, `QUU = sum q_j u_j u_j^T`), `c_N` and `N_thth` the same parts of `N`,
+/// and `sym(M) = M + M^T`. A probe of the violation scan is then a dozen flops.
 struct Prefix {
-    qxy: Vec<Matrix2<f64>>,
+    /// Per sample `k`: `w_k`, `w_k w_k^T` and `K_k`.
+    w: Vec<Vector2<f64>>,
+    ww: Vec<Sym>,
+    kk: Vec<Sym>,
+    /// Per sample `s`: the prefix sums `C_s`, `q_s`, `QU_s` and `-Qxy_s + sym(UC_s) - QUU_s`.
     c: Vec<Vector2<f64>>,
-    uc: Vec<Matrix2<f64>>,
     q: Vec<f64>,
     qu: Vec<Vector2<f64>>,
-    quu: Vec<Matrix2<f64>>,
+    rest: Vec<Sym>,
+}
+
+/// The start's terms of [`Prefix`]: `T_s`, `g_s`, `alpha_s`.
+struct Start {
+    t: Sym,
+    g: Vector2<f64>,
+    alpha: f64,
 }
 
 impl Prefix {
     fn new(poses: &[Pose], noise: &[Matrix3<f64>]) -> Self {
         let n = noise.len();
-        let mut p = Prefix {
-            qxy: Vec::with_capacity(n + 1),
+        let w_of = |p: &Pose| Vector2::new(-p.y_m, p.x_m);
+        let mut out = Prefix {
+            w: poses.iter().take(n + 1).map(w_of).collect(),
+            ww: Vec::with_capacity(n + 1),
+            kk: Vec::with_capacity(n + 1),
             c: Vec::with_capacity(n + 1),
-            uc: Vec::with_capacity(n + 1),
             q: Vec::with_capacity(n + 1),
             qu: Vec::with_capacity(n + 1),
-            quu: Vec::with_capacity(n + 1),
+            rest: Vec::with_capacity(n + 1),
         };
-        p.qxy.push(Matrix2::zeros());
-        p.c.push(Vector2::zeros());
-        p.uc.push(Matrix2::zeros());
-        p.q.push(0.0);
-        p.qu.push(Vector2::zeros());
-        p.quu.push(Matrix2::zeros());
-        for (j, qj) in noise.iter().enumerate() {
-            let next = poses[j + 1];
-            let u = Vector2::new(-next.y_m, next.x_m);
-            let qxy = qj.fixed_view::<2, 2>(0, 0).into_owned();
-            let c = Vector2::new(qj[(0, 2)], qj[(1, 2)]);
-            let q = qj[(2, 2)];
-            p.qxy.push(p.qxy[j] + qxy);
-            p.c.push(p.c[j] + c);
-            p.uc.push(p.uc[j] + u * c.transpose());
-            p.q.push(p.q[j] + q);
-            p.qu.push(p.qu[j] + u * q);
-            p.quu.push(p.quu[j] + u * u.transpose() * q);
+        let (mut qxy, mut c, mut uc, mut q, mut qu, mut quu) =
+            (Sym::default(), Vector2::zeros(), Matrix2::zeros(), 0.0, Vector2::zeros(), Sym::default());
+        for k in 0..=n {
+            if k > 0 {
+                let qj = &noise[k - 1];
+                let u = out.w[k];
+                let cj = Vector2::new(qj[(0, 2)], qj[(1, 2)]);
+                qxy = qxy + Sym::of(&qj.fixed_view::<2, 2>(0, 0).into_owned());
+                c += cj;
+                uc += u * cj.transpose();
+                q += qj[(2, 2)];
+                qu += u * qj[(2, 2)];
+                quu = quu + Sym::outer(u).scaled(qj[(2, 2)]);
+            }
+            let w = out.w[k];
+            let ww = Sym::outer(w);
+            let suc = Sym::of(&(uc + uc.transpose()));
+            out.kk.push(qxy + Sym::sym_outer(w, c) - suc + ww.scaled(q) - Sym::sym_outer(w, qu) + quu);
+            out.ww.push(ww);
+            out.c.push(c);
+            out.q.push(q);
+            out.qu.push(qu);
+            out.rest.push(suc - qxy - quu);
         }
-        p
+        out
     }
 
-    /// Position block of `P(s -> k)` starting from `n` at sample `s`.
-    fn pxy(&self, poses: &[Pose], n: &Matrix3<f64>, s: usize, k: usize) -> Matrix2<f64> {
-        let w = Vector2::new(-poses[k].y_m, poses[k].x_m);
-        // The fix's own term, sheared by the displacement from s to k.
-        let v = w - Vector2::new(-poses[s].y_m, poses[s].x_m);
+    /// The terms of start `s` with the pose fix `n`.
+    fn start(&self, n: &Matrix3<f64>, s: usize) -> Start {
         let cn = Vector2::new(n[(0, 2)], n[(1, 2)]);
-        let mut m = n.fixed_view::<2, 2>(0, 0).into_owned()
-            + v * cn.transpose()
-            + cn * v.transpose()
-            + v * v.transpose() * n[(2, 2)];
-        // Steps s..k-1.
-        let qxy = self.qxy[k] - self.qxy[s];
-        let c = self.c[k] - self.c[s];
-        let uc = self.uc[k] - self.uc[s];
-        let q = self.q[k] - self.q[s];
-        let qu = self.qu[k] - self.qu[s];
-        let quu = self.quu[k] - self.quu[s];
-        m += qxy + w * c.transpose() - uc + c * w.transpose() - uc.transpose() + w * w.transpose() * q
-            - w * qu.transpose()
-            - qu * w.transpose()
-            + quu;
-        m
+        let nth = n[(2, 2)];
+        let w = self.w[s];
+        let t = Sym::of(&n.fixed_view::<2, 2>(0, 0).into_owned()) - Sym::sym_outer(w, cn)
+            + self.ww[s].scaled(nth)
+            + self.rest[s];
+        Start { t, g: cn - w * nth - self.c[s] + self.qu[s], alpha: nth - self.q[s] }
+    }
+
+    /// `u_p` of the position block of `P(s -> k)` for the start terms `st` of `s`.
+    fn up(&self, st: &Start, k: usize) -> f64 {
+        let (w, ww, kk) = (self.w[k], self.ww[k], self.kk[k]);
+        let xx = kk.xx + st.t.xx + 2.0 * w.x * st.g.x + st.alpha * ww.xx;
+        let xy = kk.xy + st.t.xy + w.x * st.g.y + w.y * st.g.x + st.alpha * ww.xy;
+        let yy = kk.yy + st.t.yy + 2.0 * w.y * st.g.y + st.alpha * ww.yy;
+        up_sym(xx, xy, yy)
+    }
+
+    /// Position block of `P(s -> k)` starting from `n` at sample `s` (for tests).
+    #[cfg(test)]
+    fn pxy(&self, n: &Matrix3<f64>, s: usize, k: usize) -> Matrix2<f64> {
+        let st = self.start(n, s);
+        let (w, ww, kk) = (self.w[k], self.ww[k], self.kk[k]);
+        let xx = kk.xx + st.t.xx + 2.0 * w.x * st.g.x + st.alpha * ww.xx;
+        let xy = kk.xy + st.t.xy + w.x * st.g.y + w.y * st.g.x + st.alpha * ww.xy;
+        let yy = kk.yy + st.t.yy + 2.0 * w.y * st.g.y + st.alpha * ww.yy;
+        Matrix2::new(xx, xy, xy, yy)
     }
 }
 
-fn up_xy(m: &Matrix2<f64>) -> f64 {
-    let (a, b, d) = (m[(0, 0)], 0.5 * (m[(0, 1)] + m[(1, 0)]), m[(1, 1)]);
+/// `sqrt(max eig)` of the symmetric `[a, b; b, d]` (u_p (4.5) of a position block).
+fn up_sym(a: f64, b: f64, d: f64) -> f64 {
     let mean = 0.5 * (a + d);
     let r = (0.25 * (a - d) * (a - d) + b * b).sqrt();
     (mean + r).max(0.0).sqrt()
@@ -141,8 +219,35 @@ fn up_xy(m: &Matrix2<f64>) -> f64 {
 
 /// The clauses of one path.
 pub fn path_clauses(world: &World, platform: &Platform<'_>, index: &LandmarkIndex, path: &RecordedPath) -> PathClauses {
+    let mut sight = SightCache::new(world, index.points().len());
+    path_clauses_cached(world, platform, index, path, &mut sight)
+}
+
+/// [`path_clauses`] with a line-of-sight cache over `index`'s points that the caller keeps
+/// across paths (its answers stay exact; consecutive paths through the same corridors reuse
+/// them).
+pub fn path_clauses_cached(
+    world: &World,
+    platform: &Platform<'_>,
+    index: &LandmarkIndex,
+    path: &RecordedPath,
+    sight: &mut SightCache<'_>,
+) -> PathClauses {
     let stride = ((SCAN_STRIDE_S / platform.dt_s).floor() as usize).max(1);
-    path_clauses_with_stride(world, platform, index, path, stride)
+    path_clauses_with_stride(world, platform, index, path, stride, sight)
+}
+
+/// Candidates in view at every sample, flattened: sample `j` sees
+/// `items[offsets[j]..offsets[j + 1]]` (ascending).
+struct Visible {
+    offsets: Vec<usize>,
+    items: Vec<u32>,
+}
+
+impl Visible {
+    fn at(&self, j: usize) -> &[u32] {
+        &self.items[self.offsets[j]..self.offsets[j + 1]]
+    }
 }
 
 /// [`path_clauses`] with an explicit scan stride in samples.
@@ -152,6 +257,7 @@ fn path_clauses_with_stride(
     index: &LandmarkIndex,
     path: &RecordedPath,
     stride: usize,
+    sight: &mut SightCache<'_>,
 ) -> PathClauses {
     let poses = sample_poses(path);
     let n_samples = poses.len();
@@ -159,14 +265,17 @@ fn path_clauses_with_stride(
     if n_samples < 2 {
         return out;
     }
-    // Candidates in view at every sample.
-    let mut visible: Vec<Vec<u32>> = Vec::with_capacity(n_samples);
+    // Candidates in view at every sample; line of sight through the cache (the camera moves
+    // a few centimetres between samples, so most answers are reused).
+    let mut visible = Visible { offsets: Vec::with_capacity(n_samples + 1), items: Vec::new() };
+    visible.offsets.push(0);
     let mut buf = Vec::new();
     for p in &poses {
-        platform.camera.visible(world, index, p, &mut buf);
-        visible.push(buf.clone());
+        platform.camera.visible_with(index, p, &mut buf, |i, origin, q| sight.line_of_sight(i, origin, q));
+        visible.items.extend_from_slice(&buf);
+        visible.offsets.push(visible.items.len());
     }
-    let mut seen: Vec<u32> = visible.iter().flatten().copied().collect();
+    let mut seen: Vec<u32> = visible.items.clone();
     seen.sort_unstable();
     seen.dedup();
     out.seen = seen;
@@ -184,9 +293,9 @@ fn path_clauses_with_stride(
         None => {
             let noise: Vec<Matrix3<f64>> = lin.iter().map(|(_, q)| *q).collect();
             let prefix = Prefix::new(&poses, &noise);
-            let poses = &poses;
             Box::new(move |s: usize| {
-                let over = |k: usize| up_xy(&prefix.pxy(poses, &n, s, k)) > xi;
+                let start = prefix.start(&n, s);
+                let over = |k: usize| prefix.up(&start, k) > xi;
                 let mut k = s + 1;
                 while k < n_samples {
                     let probe = (k + stride - 1).min(n_samples - 1);
@@ -240,39 +349,65 @@ fn path_clauses_with_stride(
 
     // Sliding windows [s, k): a candidate count per window; only distinct, non-superset
     // clauses are kept (a window that contains the previous one's set adds nothing).
-    let mut count: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
+    let n_candidates = index.points().len();
+    let mut count = vec![0u32; n_candidates];
+    // The candidates with a non-zero count, ascending: the window's clause.
+    let mut members: Vec<u32> = Vec::new();
     let (mut lo, mut hi) = (0usize, 0usize); // samples lo..hi are in the window
     let mut last: Option<Vec<u32>> = None;
+    // Whether the previous start's clause came from `members` and `members` has not changed
+    // since (then this start's clause is the same and its verdict too): Some(was empty).
+    let mut unchanged: Option<bool> = None;
     for s in 0..n_samples {
         let Some(k) = violation(s) else { break };
         // Window = samples s..k (k excluded: the violation happens there).
         while hi < k {
-            for &c in &visible[hi] {
-                *count.entry(c).or_insert(0) += 1;
+            for &c in visible.at(hi) {
+                let n = &mut count[c as usize];
+                if *n == 0 {
+                    if let Err(at) = members.binary_search(&c) {
+                        members.insert(at, c);
+                    }
+                    unchanged = None;
+                }
+                *n += 1;
             }
             hi += 1;
         }
         while lo < s {
-            for &c in &visible[lo] {
-                if let Some(v) = count.get_mut(&c) {
-                    *v -= 1;
-                    if *v == 0 {
-                        count.remove(&c);
+            for &c in visible.at(lo) {
+                let n = &mut count[c as usize];
+                *n -= 1;
+                if *n == 0 {
+                    if let Ok(at) = members.binary_search(&c) {
+                        members.remove(at);
                     }
+                    unchanged = None;
                 }
             }
             lo += 1;
         }
         // k may move left of hi (non-monotone windows): rebuild exactly in that rare case.
         let clause: Vec<u32> = if hi > k {
-            let mut v: Vec<u32> = visible[s..k].iter().flatten().copied().collect();
+            unchanged = None;
+            let mut v: Vec<u32> = (s..k).flat_map(|j| visible.at(j).iter().copied()).collect();
             v.sort_unstable();
             v.dedup();
             v
         } else {
-            let mut v: Vec<u32> = count.keys().copied().collect();
-            v.sort_unstable();
-            v
+            match unchanged {
+                // The same clause as the previous start's: an empty one is counted again, any
+                // other was kept or dropped then and would be now.
+                Some(true) => {
+                    out.empty_windows += 1;
+                    continue;
+                }
+                Some(false) => continue,
+                None => {
+                    unchanged = Some(members.is_empty());
+                    members.clone()
+                }
+            }
         };
         if clause.is_empty() {
             out.empty_windows += 1;
@@ -342,7 +477,7 @@ mod tests {
             for k in s + 1..poses.len() {
                 let (a, q) = &lin[k - 1];
                 p = a * p * a.transpose() + q;
-                let fast = prefix.pxy(&poses, &n, s, k);
+                let fast = prefix.pxy(&n, s, k);
                 let slow = p.fixed_view::<2, 2>(0, 0).into_owned();
                 // Relative 1e-9: the two orders of summation differ only by rounding.
                 assert!((fast - slow).norm() <= 1e-9 * slow.norm().max(1e-12), "s {s} k {k}: {fast} vs {slow}");
@@ -374,8 +509,9 @@ mod tests {
         assert!(stride > 1);
         let mut total = 0;
         for p in &paths {
-            let fast = path_clauses_with_stride(&world, &platform, &index, p, stride);
-            let slow = path_clauses_with_stride(&world, &platform, &index, p, 1);
+            let mut sight = SightCache::new(&world, cands.len());
+            let fast = path_clauses_with_stride(&world, &platform, &index, p, stride, &mut sight);
+            let slow = path_clauses_with_stride(&world, &platform, &index, p, 1, &mut sight);
             assert_eq!(fast.clauses, slow.clauses, "path {}", p.id);
             total += slow.clauses.len();
         }

@@ -13,18 +13,20 @@
 //! * [`CoverProblem::greedy`] is the greedy placement of 4.3.3 with the cover counters of 4.6.2;
 //! * [`CoverProblem::lp_relaxation`] gives the lower bound `m_b`, [`CoverProblem::round`] the
 //!   thesis' rounding whose size is the upper bound `M_b` (4.4.1);
-//! * [`CoverProblem::exact`] is the exact minimum by branch and bound (microlp), reported only
-//!   when proven optimal;
+//! * [`CoverProblem::local_search`] improves a cover by swaps (add one candidate, drop the two
+//!   or more it makes redundant, with tabu sideways moves), the heuristic a set-cover user
+//!   expects beside the greedy;
+//! * [`CoverProblem::exact`] is the exact minimum by branch and bound under a node budget
+//!   (microlp, or HiGHS with the `highs` feature; [`super::solver`]), seeded with a cover, with
+//!   the proven lower bound when the budget runs out;
 //! * [`zeta`] and [`smallest_cover_counter`] implement the recursion and condition (4.8).
 
 use std::borrow::Cow;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::fmt::Write as _;
-use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::time::Duration;
 
-use microlp::{ComparisonOp, OptimizationDirection, Problem, SolutionStatus, SolveOptions, SolveOutcome, Variable};
+use super::solver::{CoverMilp, Microlp, MilpSolver};
 
 /// Errors of the placement algorithms: bad input (named field, what was expected) or a solver
 /// failure.
@@ -123,6 +125,25 @@ pub struct LpSolution {
     pub values: Vec<f64>,
 }
 
+/// What [`CoverProblem::exact`] found within its node budget.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ExactOutcome {
+    /// The best cover the solver found (sorted ascending), if any: the start it was given at
+    /// worst.
+    pub best: Option<Vec<u32>>,
+    /// A proven lower bound on the minimum (the solver's best bound rounded up; at least the
+    /// LP relaxation's).
+    pub lower_bound: usize,
+    /// `best` is proven minimum (its size equals `lower_bound`).
+    pub optimal: bool,
+    /// Branch-and-bound nodes the solver explored (its own count).
+    pub nodes: u64,
+}
+
+/// The round-off allowed on a solver's objective bound before rounding it up: the solvers hold
+/// rows to 1e-7 absolute, so a bound of 71 may come back as 71.0000001.
+const BOUND_TOL: f64 = 1e-6;
+
 /// The need of a clause of `len` candidates under cover counter `n`.
 fn need_of(n: u32, len: usize) -> u32 {
     // A clause length beyond u32 cannot need more than n anyway.
@@ -161,6 +182,101 @@ impl InvertedIndex {
     fn of(&self, candidate: u32) -> &[u32] {
         let c = candidate as usize;
         &self.clauses[self.offsets[c]..self.offsets[c + 1]]
+    }
+}
+
+/// The cover a local search works on: which candidates are chosen, each clause's spare
+/// coverage and chosen members, and per chosen candidate its number of tight clauses (no
+/// spare: it cannot leave while they stay tight).
+struct SwapState<'a> {
+    index: &'a InvertedIndex,
+    chosen: Vec<bool>,
+    /// Chosen members of clause k minus its need.
+    slack: Vec<i64>,
+    members: Vec<Vec<u32>>,
+    /// For a chosen candidate, its clauses with slack 0.
+    tight: Vec<u32>,
+}
+
+impl<'a> SwapState<'a> {
+    fn new(clauses: &[Vec<u32>], index: &'a InvertedIndex, nc: usize, n: u32, start: &[u32]) -> Self {
+        let mut chosen = vec![false; nc];
+        for &c in start {
+            chosen[c as usize] = true;
+        }
+        let members: Vec<Vec<u32>> =
+            clauses.iter().map(|clause| clause.iter().copied().filter(|&c| chosen[c as usize]).collect()).collect();
+        let slack: Vec<i64> = clauses
+            .iter()
+            .zip(&members)
+            .map(|(clause, m)| m.len() as i64 - i64::from(need_of(n, clause.len())))
+            .collect();
+        let mut tight = vec![0u32; nc];
+        for (k, m) in members.iter().enumerate() {
+            if slack[k] == 0 {
+                for &d in m {
+                    tight[d as usize] += 1;
+                }
+            }
+        }
+        Self { index, chosen, slack, members, tight }
+    }
+
+    fn add(&mut self, c: u32) {
+        self.chosen[c as usize] = true;
+        for &k in self.index.of(c) {
+            let k = k as usize;
+            if self.slack[k] == 0 {
+                for &d in &self.members[k] {
+                    self.tight[d as usize] -= 1;
+                }
+            }
+            self.slack[k] += 1;
+            self.members[k].push(c);
+        }
+    }
+
+    fn remove(&mut self, d: u32) {
+        self.chosen[d as usize] = false;
+        for &k in self.index.of(d) {
+            let k = k as usize;
+            self.slack[k] -= 1;
+            if let Some(at) = self.members[k].iter().position(|&x| x == d) {
+                self.members[k].swap_remove(at);
+            }
+            if self.slack[k] == 0 {
+                for &x in &self.members[k] {
+                    self.tight[x as usize] += 1;
+                }
+            }
+        }
+        self.tight[d as usize] = 0;
+    }
+
+    /// Which of `removable` (ascending, each removable alone once `c` is added) can go in
+    /// turn with `c` added; the state is left as it was.
+    fn trial(&mut self, c: u32, removable: &[u32]) -> Vec<u32> {
+        for &k in self.index.of(c) {
+            self.slack[k as usize] += 1;
+        }
+        let mut dropped = Vec::new();
+        for &d in removable {
+            if self.index.of(d).iter().all(|&k| self.slack[k as usize] > 0) {
+                for &k in self.index.of(d) {
+                    self.slack[k as usize] -= 1;
+                }
+                dropped.push(d);
+            }
+        }
+        for &d in &dropped {
+            for &k in self.index.of(d) {
+                self.slack[k as usize] += 1;
+            }
+        }
+        for &k in self.index.of(c) {
+            self.slack[k as usize] -= 1;
+        }
+        dropped
     }
 }
 
@@ -357,20 +473,58 @@ impl CoverProblem {
     /// # Errors
     /// [`CoverError::Solver`] on a numerical failure of the simplex.
     pub fn lp_relaxation(&self, n: u32) -> Result<LpSolution, CoverError> {
-        let clauses = self.clean();
-        let model = Model::build(self.n_candidates, &clauses, n, false);
+        self.lp_relaxation_with(n, &Microlp)
+    }
+
+    /// [`CoverProblem::lp_relaxation`] solved by `solver` (a degenerate LP has many optima:
+    /// each solver finds its own, with the same objective up to round-off).
+    ///
+    /// # Errors
+    /// [`CoverError::Solver`] on a numerical failure of the solver.
+    pub fn lp_relaxation_with(&self, n: u32, solver: &dyn MilpSolver) -> Result<LpSolution, CoverError> {
+        let milp = self.milp(n, &[]);
         let mut values = vec![0.0; self.n_candidates];
-        let Some(problem) = model.problem.as_ref() else {
+        if milp.rows.is_empty() {
             return Ok(LpSolution { objective: 0.0, values });
-        };
-        let outcome = solve_guarded(problem, SolveOptions::default())?;
-        let solution = outcome
-            .into_solution()
-            .map_err(|i| CoverError::Solver(format!("LP stopped without a solution ({:?})", i.termination_reason())))?;
-        for (&c, &var) in model.candidates.iter().zip(&model.vars) {
-            values[c as usize] = solution.var_value(var);
         }
-        Ok(LpSolution { objective: solution.objective(), values })
+        let (objective, x) = solver.relaxation(&milp)?;
+        for (&c, v) in milp.candidates.iter().zip(x) {
+            values[c as usize] = v;
+        }
+        Ok(LpSolution { objective, values })
+    }
+
+    /// The covering program over the used candidates (an unused candidate is 0 in every
+    /// optimum, so leaving it out shrinks the program without changing it), rows of need 0
+    /// left out, with `start` (candidate indices) as its start assignment.
+    fn milp(&self, n: u32, start: &[u32]) -> CoverMilp {
+        let clauses = self.clean();
+        let mut var_of: Vec<Option<u32>> = vec![None; self.n_candidates];
+        let mut candidates = Vec::new();
+        let mut rows = Vec::new();
+        for clause in clauses.iter() {
+            let need = need_of(n, clause.len());
+            if need == 0 {
+                continue;
+            }
+            let row = clause
+                .iter()
+                .map(|&c| {
+                    *var_of[c as usize].get_or_insert_with(|| {
+                        candidates.push(c);
+                        (candidates.len() - 1) as u32
+                    })
+                })
+                .collect();
+            rows.push((row, need));
+        }
+        let mut on = vec![false; candidates.len()];
+        for &c in start {
+            if let Some(Some(j)) = var_of.get(c as usize) {
+                on[*j as usize] = true;
+            }
+        }
+        CoverMilp { candidates, rows, start: on }
     }
 
     /// The thesis' rounding of the LP solution (4.4.1): candidates by decreasing `a_i` (ties:
@@ -447,54 +601,164 @@ impl CoverProblem {
         kept
     }
 
-    /// Exact minimum n-cover by MILP (microlp's branch and bound, warm-started with the greedy
-    /// solution) within `time_limit`. `Ok(Some(set))` (sorted ascending) only when optimality is
-    /// proven; `Ok(None)` when the limit was hit first.
+    /// Exact minimum n-cover by MILP with `solver`, exploring at most `node_limit`
+    /// branch-and-bound nodes (a deterministic budget: the answer does not depend on the
+    /// machine's speed), starting from `start` (a cover, e.g. the heuristic's): the solver may
+    /// use it as its incumbent, and it is the best found whenever the solver ends with nothing
+    /// smaller (a start that is not a cover is only offered to the solver).
     ///
     /// # Errors
-    /// [`CoverError::Solver`] on a numerical failure of the solver.
-    pub fn exact(&self, n: u32, time_limit: Duration) -> Result<Option<Vec<u32>>, CoverError> {
-        let clauses = self.clean();
-        let model = Model::build(self.n_candidates, &clauses, n, true);
-        let Some(problem) = model.problem.as_ref() else {
-            return Ok(Some(Vec::new()));
+    /// [`CoverError::Solver`] on a numerical failure of the solver, or when the cover it
+    /// returns leaves a clause under-covered (a solver bug the rounding of binaries would hide).
+    pub fn exact(
+        &self,
+        n: u32,
+        start: &[u32],
+        node_limit: u64,
+        solver: &dyn MilpSolver,
+    ) -> Result<ExactOutcome, CoverError> {
+        let milp = self.milp(n, start);
+        if milp.rows.is_empty() {
+            return Ok(ExactOutcome { best: Some(Vec::new()), lower_bound: 0, optimal: true, nodes: 0 });
+        }
+        let result = solver.solve(&milp, node_limit)?;
+        let found = result.best.map(|vars| {
+            let mut chosen: Vec<u32> = vars.iter().map(|&j| milp.candidates[j as usize]).collect();
+            chosen.sort_unstable();
+            chosen
+        });
+        if let Some(chosen) = &found {
+            let missed = self.uncovered(chosen, n);
+            if missed != 0 {
+                return Err(CoverError::Solver(format!(
+                    "{}'s cover leaves {missed} clauses under-covered after rounding its binaries",
+                    solver.name()
+                )));
+            }
+        }
+        // The objective is an integer: a bound b proves ceil(b) (less the solver's tolerance),
+        // and a solver's proof of optimality proves its cover's size.
+        let mut lower_bound = (result.bound - BOUND_TOL).ceil().max(0.0) as usize;
+        if result.optimal
+            && let Some(chosen) = &found
+        {
+            lower_bound = lower_bound.max(chosen.len());
+        }
+        // The start, when it is a cover and the solver found nothing smaller, is the best found.
+        let mut start_cover: Vec<u32> = start.iter().copied().filter(|&c| (c as usize) < self.n_candidates).collect();
+        start_cover.sort_unstable();
+        start_cover.dedup();
+        let best = match found {
+            Some(f) if self.uncovered(&start_cover, n) != 0 || f.len() <= start_cover.len() => Some(f),
+            _ if self.uncovered(&start_cover, n) == 0 => Some(start_cover),
+            f => f,
         };
-        let greedy = self.greedy(n);
-        let mut in_greedy = vec![false; self.n_candidates];
-        for &c in &greedy {
-            in_greedy[c as usize] = true;
+        if let Some(b) = &best {
+            // A cover smaller than a claimed bound refutes the claim: the cover stands.
+            lower_bound = lower_bound.min(b.len());
         }
-        let mut options = SolveOptions::default();
-        options.time_limit = Some(time_limit);
-        options.warm_start = Some(
-            model
-                .candidates
-                .iter()
-                .zip(&model.vars)
-                .map(|(&c, &var)| (var, if in_greedy[c as usize] { 1.0 } else { 0.0 }))
-                .collect(),
-        );
-        let outcome = solve_guarded(problem, options)?;
-        let SolveOutcome::Solution(solution) = outcome else { return Ok(None) };
-        if solution.status() != SolutionStatus::Optimal {
-            return Ok(None);
+        let optimal = best.as_ref().is_some_and(|b| b.len() == lower_bound);
+        Ok(ExactOutcome { best, lower_bound, optimal, nodes: result.nodes })
+    }
+
+    /// Local search from the cover `start` (thesis-free; what set-cover tools do after a
+    /// greedy): redundant landmarks are pruned first, then each move adds one unchosen
+    /// candidate and drops every chosen one it makes redundant, taken when it drops two or
+    /// more (the cover shrinks). When no such move exists, a sideways move (add one, drop
+    /// one) is taken with a tabu list so the search does not undo it at once; `moves` bounds
+    /// the number of sideways moves (a deterministic budget). Returns the best cover seen,
+    /// sorted ascending; it is never larger than the pruned `start`.
+    ///
+    /// Moves are scanned in candidate order and ties resolve to the lowest index, so the
+    /// result is a function of the problem and `start` alone.
+    pub fn local_search(&self, start: &[u32], n: u32, moves: usize) -> Vec<u32> {
+        self.local_search_to(start, n, moves, 0)
+    }
+
+    /// [`CoverProblem::local_search`] that stops as soon as the cover has `lower_bound`
+    /// landmarks (a proven bound, e.g. the LP's `ceil(m_b)`: no move can do better).
+    pub fn local_search_to(&self, start: &[u32], n: u32, moves: usize, lower_bound: usize) -> Vec<u32> {
+        let clauses = self.clean();
+        let nc = self.n_candidates;
+        let index = InvertedIndex::new(nc, &clauses);
+        let pruned = self.prune(start, n);
+        let mut state = SwapState::new(&clauses, &index, nc, n, &pruned);
+        if state.slack.iter().any(|&s| s < 0) {
+            // Not a cover: nothing to improve on.
+            let mut out = pruned;
+            out.sort_unstable();
+            return out;
         }
-        let chosen: Vec<u32> = model
-            .candidates
-            .iter()
-            .zip(&model.vars)
-            .filter(|&(_, &var)| solution.var_value(var) > 0.5)
-            .map(|(&c, _)| c)
-            .collect();
-        // The solver validates its incumbent against the rows; this guards the rounding of the
-        // binaries (values within int_tol of 0/1) against a solver bug.
-        let missed = self.uncovered(&chosen, n);
-        if missed != 0 {
-            return Err(CoverError::Solver(format!(
-                "the MILP optimum leaves {missed} clauses under-covered after rounding its binaries"
-            )));
+        let mut size = pruned.len();
+        let mut best: Vec<u32> = pruned;
+        best.sort_unstable();
+        // tabu_until[c]: the step before which c may not be added back (removed ones) or
+        // removed (added ones).
+        let mut tabu_until = vec![0usize; nc];
+        const TABU_MOVES: usize = 7;
+        let mut sideways = 0usize;
+        let mut count = vec![0u32; nc];
+        let mut touched: Vec<u32> = Vec::new();
+        let mut removable: Vec<u32> = Vec::new();
+        let mut step = 0usize;
+        while size > lower_bound {
+            step += 1;
+            // The best move over all unchosen candidates: most landmarks dropped.
+            let mut best_move: Option<(u32, Vec<u32>)> = None;
+            for c in 0..nc as u32 {
+                if state.chosen[c as usize] || index.of(c).is_empty() || tabu_until[c as usize] > step {
+                    continue;
+                }
+                // A chosen d can go once c is in iff every tight clause of d holds c: count,
+                // per d, the tight clauses of c that hold it.
+                touched.clear();
+                for &k in index.of(c) {
+                    if state.slack[k as usize] == 0 {
+                        for &d in &state.members[k as usize] {
+                            if count[d as usize] == 0 {
+                                touched.push(d);
+                            }
+                            count[d as usize] += 1;
+                        }
+                    }
+                }
+                removable.clear();
+                for &d in &touched {
+                    if count[d as usize] == state.tight[d as usize] && tabu_until[d as usize] <= step {
+                        removable.push(d);
+                    }
+                    count[d as usize] = 0;
+                }
+                if removable.is_empty() || best_move.as_ref().is_some_and(|(_, r)| removable.len() <= r.len()) {
+                    continue;
+                }
+                removable.sort_unstable();
+                // Each alone can go; together they may not (two sharing a clause that c's
+                // arrival leaves with one spare): drop them in order while the cover holds.
+                let dropped = if removable.len() == 1 { removable.clone() } else { state.trial(c, &removable) };
+                if best_move.as_ref().is_none_or(|(_, r)| dropped.len() > r.len()) {
+                    best_move = Some((c, dropped));
+                }
+            }
+            let Some((c, drop)) = best_move else { break };
+            if drop.len() < 2 {
+                if sideways >= moves {
+                    break;
+                }
+                sideways += 1;
+            }
+            state.add(c);
+            tabu_until[c as usize] = step + TABU_MOVES;
+            for &d in &drop {
+                state.remove(d);
+                tabu_until[d as usize] = step + TABU_MOVES;
+            }
+            size = size + 1 - drop.len();
+            if size < best.len() {
+                best = (0..nc as u32).filter(|&x| state.chosen[x as usize]).collect();
+            }
         }
-        Ok(Some(chosen))
+        best
     }
 
     /// The number of clauses that `chosen` does not cover `min(n, len)` times (0: a feasible
@@ -573,63 +837,6 @@ impl CoverProblem {
         }
         out.push_str("End\n");
         out
-    }
-}
-
-/// The covering program in microlp form, over the used candidates only (an unused candidate
-/// is 0 in every optimum, so leaving it out shrinks the LP without changing it).
-struct Model {
-    /// `None` when no clause needs anything (the optimum is the empty set).
-    problem: Option<Problem>,
-    candidates: Vec<u32>,
-    vars: Vec<Variable>,
-}
-
-impl Model {
-    fn build(n_candidates: usize, clauses: &[Vec<u32>], n: u32, binary: bool) -> Self {
-        let mut var_of: Vec<Option<Variable>> = vec![None; n_candidates];
-        let mut problem = Problem::new(OptimizationDirection::Minimize);
-        let mut candidates = Vec::new();
-        let mut vars = Vec::new();
-        let mut rows = 0usize;
-        for clause in clauses {
-            let need = need_of(n, clause.len());
-            if need == 0 {
-                continue;
-            }
-            let terms: Vec<(Variable, f64)> = clause
-                .iter()
-                .map(|&c| {
-                    let var = *var_of[c as usize].get_or_insert_with(|| {
-                        let var = if binary { problem.add_binary_var(1.0) } else { problem.add_var(1.0, (0.0, 1.0)) };
-                        candidates.push(c);
-                        vars.push(var);
-                        var
-                    });
-                    (var, 1.0)
-                })
-                .collect();
-            problem.add_constraint(terms, ComparisonOp::Ge, f64::from(need));
-            rows += 1;
-        }
-        Self { problem: (rows > 0).then_some(problem), candidates, vars }
-    }
-}
-
-/// Runs microlp, turning an error or a panic (the crate panics on some internal failures rather
-/// than approximate) into [`CoverError::Solver`].
-fn solve_guarded(problem: &Problem, options: SolveOptions) -> Result<SolveOutcome, CoverError> {
-    match catch_unwind(AssertUnwindSafe(|| problem.solve_with(options))) {
-        Ok(Ok(outcome)) => Ok(outcome),
-        Ok(Err(e)) => Err(CoverError::Solver(e.to_string())),
-        Err(payload) => {
-            let message = payload
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| payload.downcast_ref::<&str>().map(|s| (*s).to_string()))
-                .unwrap_or_else(|| "unknown panic".to_string());
-            Err(CoverError::Solver(format!("the solver panicked: {message}")))
-        }
     }
 }
 
@@ -753,6 +960,7 @@ pub fn random_deployment<R: rand::Rng + ?Sized>(n_candidates: usize, fraction: f
 
 #[cfg(test)]
 mod tests {
+    use super::super::solver::Microlp;
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -797,8 +1005,9 @@ mod tests {
         let lp = p.lp_relaxation(1).unwrap();
         // The two disjoint clauses {1,3} and {2,4,6,9} need 1 each: m_b >= 2, and {1,2} reaches it.
         assert!((lp.objective - 2.0).abs() < 1e-7, "m_b = {}", lp.objective);
-        let exact = p.exact(1, Duration::from_secs(10)).unwrap().unwrap();
-        assert_eq!(exact.len(), 2);
+        let exact = p.exact(1, &p.greedy(1), 1000, &Microlp).unwrap();
+        assert!(exact.optimal && exact.lower_bound == 2, "{exact:?}");
+        assert_eq!(exact.best.map(|b| b.len()), Some(2));
         let rounded = p.round(&lp, 1);
         assert_eq!(p.uncovered(&rounded, 1), 0);
         assert!(rounded.len() >= 2);

@@ -18,16 +18,18 @@
 pub mod clauses;
 pub mod cover;
 pub mod params;
+pub mod solver;
 
-pub use cover::{CoverError, CoverProblem, LpSolution, random_deployment, smallest_cover_counter, zeta};
+pub use cover::{CoverError, CoverProblem, ExactOutcome, LpSolution, random_deployment, smallest_cover_counter, zeta};
 pub use params::{PathSet, PlacementParams};
+pub use solver::{ExactSolver, MilpSolver};
 
 use crate::error::{Error, InputError, Result};
 use crate::output::{Csv, fmt_f64};
 use crate::plot;
 use crate::setup::Prepared;
 use crate::studies::{Report, Study};
-use clauses::{PathClauses, Platform, path_clauses};
+use clauses::{PathClauses, Platform, path_clauses_cached};
 use locus_engine::{
     CameraConfig, EventKind, EventMask, Interests, RobotConfig, Sensors, SimConfig, SimEvent, SimTime, Simulation,
     Sink, Tee,
@@ -40,12 +42,19 @@ use locus_sensors::camera::LandmarkIndex;
 use locus_worlds::candidates;
 use locus_worlds::pathgen::{self, CorridorSpec};
 use locus_worlds::paths::{RecordedPath, train_test_split};
+use locus_worlds::sight::SightCache;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
+
+/// The smallest integer at least the LP bound `m_b` (less the solver's 1e-7 row tolerance):
+/// a cover's size is an integer, so it is a lower bound too.
+fn integral_bound(m_b: f64) -> usize {
+    (m_b - 1e-6).ceil().max(0.0) as usize
+}
 
 /// One placement configuration (with or without the RGB-D camera).
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -68,10 +77,15 @@ struct Solution {
     greedy_raw: usize,
     /// Greedy followed by dropping landmarks made redundant by later picks (the deployment).
     greedy: Vec<u32>,
+    /// Local search (swaps) from the greedy deployment.
+    local_search: Vec<u32>,
     m_b: f64,
     rounded: usize,
-    exact: Option<usize>,
+    /// The exact solver's outcome within its node budget, seeded with the local search's
+    /// cover; its lower bound is at least the LP's `ceil(m_b)`.
+    exact: ExactOutcome,
     greedy_time_s: f64,
+    local_search_time_s: f64,
     lp_time_s: f64,
     exact_time_s: f64,
     /// zeta(m_i, n) per path with the greedy deployment (missed-detection risk).
@@ -132,8 +146,27 @@ fn generate_paths(
     let capped = |n: usize| cap.map_or(n, |c| n.min(c));
     match set {
         PathSet::Planner { count, speed_mps, seed_offset } => {
-            pathgen::planner_paths(world, capped(*count), seed.wrapping_add(*seed_offset), *speed_mps, dt_s)
-                .map_err(|e| e.to_string())
+            // Path k depends only on (seed, k): plan contiguous ranges on the cores (this runs
+            // before the Monte Carlo pool starts), joined in index order.
+            let (count, seed) = (capped(*count), seed.wrapping_add(*seed_offset));
+            let config = pathgen::PlannerConfig::default();
+            let chunk = count.div_ceil(prepare_threads()).max(1);
+            let parts: Vec<Result<Vec<RecordedPath>, pathgen::PathGenError>> = std::thread::scope(|s| {
+                let handles: Vec<_> = (0..count)
+                    .step_by(chunk)
+                    .map(|start| {
+                        let config = &config;
+                        let range = start..(start + chunk).min(count);
+                        s.spawn(move || pathgen::planner_paths_range(world, range, seed, *speed_mps, dt_s, config))
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+            });
+            let mut paths = Vec::with_capacity(count);
+            for part in parts {
+                paths.extend(part.map_err(|e| e.to_string())?);
+            }
+            Ok(paths)
         }
         PathSet::Corridor { count, room, margin_m, speed_mps } => {
             let c = CorridorSpec::from_room(world, room).map_err(|e| e.to_string())?;
@@ -155,6 +188,12 @@ fn generate_paths(
         }
         PathSet::Recorded { .. } => Err("recorded paths come from the dataset".into()),
     }
+}
+
+/// Workers of the prepare stage (path planning, clause generation): the machine's cores, at
+/// most 8. Results do not depend on it (work is split by path and joined in path order).
+fn prepare_threads() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8)
 }
 
 /// The FriWalk's encoder period in nanoseconds, rounded to the nearest one like every other
@@ -314,14 +353,20 @@ impl Placement {
         };
         // Paths are independent: split them over two workers (the study runs before the
         // Monte Carlo pool starts), results in path order.
-        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8);
-        let chunk = paths.len().div_ceil(threads).max(1);
+        let chunk = paths.len().div_ceil(prepare_threads()).max(1);
         let results: Vec<PathClauses> = std::thread::scope(|s| {
             let handles: Vec<_> = paths
                 .chunks(chunk)
                 .map(|part| {
                     let platform = &platform;
-                    s.spawn(move || part.iter().map(|p| path_clauses(world, platform, index, p)).collect::<Vec<_>>())
+                    s.spawn(move || {
+                        // One line-of-sight cache per worker, kept across its paths (exact, so
+                        // the split does not change a clause).
+                        let mut sight = SightCache::new(world, index.points().len());
+                        part.iter()
+                            .map(|p| path_clauses_cached(world, platform, index, p, &mut sight))
+                            .collect::<Vec<_>>()
+                    })
                 })
                 .collect();
             handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
@@ -347,14 +392,44 @@ impl Placement {
             let greedy = problem.prune(&raw, n);
             let greedy_time_s = t.elapsed().as_secs_f64();
             let t = Instant::now();
-            let lp = problem.lp_relaxation(n).map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?;
-            let rounded = problem.round(&lp, n).len();
+            let solver = params.exact_solver.solver().ok_or_else(|| {
+                Error::Run(format!("placement {name}: this build has no {:?} solver", params.exact_solver))
+            })?;
+            let lp = problem
+                .lp_relaxation_with(n, solver)
+                .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?;
+            let rounding = problem.round(&lp, n);
             let lp_time_s = t.elapsed().as_secs_f64();
+            // The better heuristic: swaps from the LP rounding's cover (pruned) and, unless
+            // that reaches the LP bound, from the greedy's; the smaller kept (the LP's on a tie).
             let t = Instant::now();
-            let exact = problem
-                .exact(n, Duration::from_secs_f64(params.exact_time_limit_s))
-                .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?
-                .map(|s| s.len());
+            let bound = integral_bound(lp.objective);
+            let moves = params.local_search_moves;
+            let mut local_search = problem.local_search_to(&rounding, n, moves, bound);
+            if local_search.len() > bound {
+                let from_greedy = problem.local_search_to(&greedy, n, moves, bound);
+                if from_greedy.len() < local_search.len() {
+                    local_search = from_greedy;
+                }
+            }
+            let local_search_time_s = t.elapsed().as_secs_f64();
+            let rounded = rounding.len();
+            let t = Instant::now();
+            let mut exact = if local_search.len() <= bound {
+                // The LP bound already proves the local search's cover minimum.
+                ExactOutcome { best: Some(local_search.clone()), lower_bound: bound, optimal: true, nodes: 0 }
+            } else {
+                problem
+                    .exact(n, &local_search, params.exact_node_limit, solver)
+                    .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?
+            };
+            // The LP relaxation bounds the minimum too (the solver's root bound is the same
+            // up to round-off, but an interrupted solve may report none).
+            exact.lower_bound = exact.lower_bound.max(bound);
+            if let Some(best) = &exact.best {
+                exact.lower_bound = exact.lower_bound.min(best.len());
+                exact.optimal = best.len() == exact.lower_bound;
+            }
             let exact_time_s = t.elapsed().as_secs_f64();
             // Landmarks each path passes (seen at least once) with this deployment.
             let chosen: std::collections::HashSet<u32> = greedy.iter().copied().collect();
@@ -369,10 +444,12 @@ impl Placement {
                 n,
                 greedy_raw: raw.len(),
                 greedy,
+                local_search,
                 m_b: lp.objective,
                 rounded,
                 exact,
                 greedy_time_s,
+                local_search_time_s,
                 lp_time_s,
                 exact_time_s,
                 zeta: zeta_per_path,
@@ -545,6 +622,7 @@ impl Study for Placement {
     fn report(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Report> {
         let xi = self.params.xi_m;
         let nc = self.plan.candidates.len();
+        let solver_name = self.params.exact_solver.solver().map_or("unavailable", |s| s.name());
         let mut configs_json = Vec::new();
         for c in &self.plan.configs {
             let used = c.problem.used_candidates();
@@ -552,17 +630,27 @@ impl Study for Placement {
                 .solutions
                 .iter()
                 .map(|s| {
+                    let optimum = s.exact.optimal.then_some(s.exact.lower_bound);
+                    let gap = |size: usize, to: usize| size as i64 - to as i64;
                     json!({
                         "n": s.n,
                         "clauses": s.clauses,
                         "greedy": s.greedy.len(),
                         "greedy_before_pruning": s.greedy_raw,
+                        "local_search": s.local_search.len(),
                         "lp_lower_bound_m_b": s.m_b,
                         "lp_rounding_upper_bound_M_b": s.rounded,
-                        "exact_minimum": s.exact,
-                        "exact_status": if s.exact.is_some() { "optimal" } else { "time limit reached" },
+                        "exact_solver": solver_name,
+                        "exact_status": if s.exact.optimal { "optimal" } else { "node limit reached" },
+                        "exact_minimum": optimum,
+                        "exact_best_found": s.exact.best.as_ref().map(Vec::len),
+                        "exact_lower_bound": s.exact.lower_bound,
+                        "exact_nodes": s.exact.nodes,
                         "greedy_between_bounds": (s.greedy.len() as f64) >= s.m_b - 1e-6 && s.greedy.len() <= s.rounded,
-                        "greedy_gap_to_optimum": s.exact.map(|e| s.greedy.len() as i64 - e as i64),
+                        "greedy_gap_to_optimum": optimum.map(|o| gap(s.greedy.len(), o)),
+                        "local_search_gap_to_optimum": optimum.map(|o| gap(s.local_search.len(), o)),
+                        "greedy_gap_to_lower_bound": gap(s.greedy.len(), s.exact.lower_bound),
+                        "local_search_gap_to_lower_bound": gap(s.local_search.len(), s.exact.lower_bound),
                         "paths_meeting_xi_by_clauses": Self::paths_satisfied(c, &s.greedy, nc),
                         "max_zeta": s.zeta.iter().copied().fold(0.0, f64::max),
                     })
@@ -693,9 +781,13 @@ impl Study for Placement {
                 .iter()
                 .flat_map(|c| {
                     let g = c.solutions.iter().map(|s| (s.n as f64, s.greedy.len() as f64)).collect();
+                    let ls = c.solutions.iter().map(|s| (s.n as f64, s.local_search.len() as f64)).collect();
+                    let bound = c.solutions.iter().map(|s| (s.n as f64, s.exact.lower_bound as f64)).collect();
                     let lb = c.solutions.iter().map(|s| (s.n as f64, s.m_b)).collect();
                     vec![
                         plot::Series::line(format!("greedy ({})", c.name), g),
+                        plot::Series::line(format!("local search ({})", c.name), ls),
+                        plot::Series::line(format!("proven lower bound ({})", c.name), bound),
                         plot::Series::line(format!("m_b ({})", c.name), lb),
                     ]
                 })
@@ -783,15 +875,15 @@ impl Study for Placement {
         }
 
         // Wall times go to their own file: summary.json stays byte-identical for any thread
-        // count and machine load (the exact MILP's time limit is the one input that can still
-        // change a result: `exact_status` says when it was hit).
+        // count, machine and load (the exact solver's budget counts nodes, not seconds).
         let timings = json!({
             "path_generation_s": self.plan.path_time_s,
             "configs": self.plan.configs.iter().map(|c| json!({
                 "name": c.name,
                 "clause_generation_s": c.clause_time_s,
                 "solutions": c.solutions.iter().map(|s| json!({
-                    "n": s.n, "greedy_s": s.greedy_time_s, "lp_s": s.lp_time_s, "exact_s": s.exact_time_s,
+                    "n": s.n, "greedy_s": s.greedy_time_s, "local_search_s": s.local_search_time_s,
+                    "lp_s": s.lp_time_s, "exact_s": s.exact_time_s,
                 })).collect::<Vec<_>>(),
             })).collect::<Vec<_>>(),
         });

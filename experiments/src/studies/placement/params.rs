@@ -1,5 +1,6 @@
 //! The placement study's parameters as an experiment writes them, and their validation.
 
+use super::solver::ExactSolver;
 use crate::error::InputError;
 use crate::schema::{Experiment, WorldSource, positive};
 use locus_robots::kinematics::Body;
@@ -44,9 +45,18 @@ pub struct PlacementParams {
     /// path (thesis (4.8), nu_d).
     #[serde(default)]
     pub detection_confidence: Option<f64>,
-    /// Time limit of the exact MILP per cover counter, s (default 10).
-    #[serde(default = "default_exact_time_limit_s")]
-    pub exact_time_limit_s: f64,
+    /// The solver of the exact minimum (default microlp; HiGHS needs the `highs` feature).
+    #[serde(default)]
+    pub exact_solver: ExactSolver,
+    /// Branch-and-bound nodes the exact solver may explore per cover counter (default 2000):
+    /// a deterministic budget, so the result is the same on any machine. When it runs out,
+    /// the best cover found and the proven lower bound are reported.
+    #[serde(default = "default_exact_node_limit")]
+    pub exact_node_limit: u64,
+    /// Sideways (add one, drop one) moves the local search may take per cover counter
+    /// (default 200; 0 keeps only the improving moves).
+    #[serde(default = "default_local_search_moves")]
+    pub local_search_moves: usize,
     /// Random-deployment densities (fractions of the candidates) for the baseline of thesis
     /// Fig. 4.5.
     #[serde(default)]
@@ -59,8 +69,11 @@ pub struct PlacementParams {
 fn default_cover_counters() -> Vec<u32> {
     vec![1]
 }
-fn default_exact_time_limit_s() -> f64 {
-    10.0
+fn default_exact_node_limit() -> u64 {
+    2000
+}
+fn default_local_search_moves() -> usize {
+    200
 }
 fn default_random_repeats() -> usize {
     50
@@ -136,11 +149,25 @@ impl PlacementParams {
                 "With misses: find the smallest n with 1 - zeta(m_i, n) above this on every path (thesis (4.8)).",
             ),
             Field::with_default(
-                "exact_time_limit_s",
-                "number",
-                "s",
-                "10.0",
-                "Time limit of the exact MILP per cover counter (at most 3600).",
+                "exact_solver",
+                "Microlp | Highs",
+                "",
+                "Microlp",
+                "Solver of the exact minimum: pure-Rust microlp, or HiGHS (build with `--features highs`).",
+            ),
+            Field::with_default(
+                "exact_node_limit",
+                "integer",
+                "",
+                "2000",
+                "Branch-and-bound nodes per cover counter (1 to 10000000): a budget independent of the machine.",
+            ),
+            Field::with_default(
+                "local_search_moves",
+                "integer",
+                "",
+                "200",
+                "Sideways swaps of the local search per cover counter (0 to 100000).",
             ),
             Field::with_default(
                 "random_fractions",
@@ -325,9 +352,24 @@ impl PlacementParams {
         {
             return Err(InputError::field("study.detection_confidence", format!("must be in (0, 1), got {c}")));
         }
-        positive("study.exact_time_limit_s", p.exact_time_limit_s)?;
-        if p.exact_time_limit_s > 3600.0 {
-            return Err(InputError::field("study.exact_time_limit_s", "must be at most 3600 s"));
+        if !p.exact_solver.available() {
+            return Err(InputError::field(
+                "study.exact_solver",
+                "this locus was built without HiGHS: build it with `--features highs` (needs cmake and libclang), \
+                 or use `Microlp`",
+            ));
+        }
+        if !(1..=10_000_000).contains(&p.exact_node_limit) {
+            return Err(InputError::field(
+                "study.exact_node_limit",
+                format!("must be between 1 and 10000000, got {}", p.exact_node_limit),
+            ));
+        }
+        if p.local_search_moves > 100_000 {
+            return Err(InputError::field(
+                "study.local_search_moves",
+                format!("must be at most 100000, got {}", p.local_search_moves),
+            ));
         }
         for (i, f) in p.random_fractions.iter().enumerate() {
             if !(*f > 0.0 && *f <= 1.0) {
