@@ -146,27 +146,11 @@ fn generate_paths(
     let capped = |n: usize| cap.map_or(n, |c| n.min(c));
     match set {
         PathSet::Planner { count, speed_mps, seed_offset } => {
-            // Path k depends only on (seed, k): plan contiguous ranges on the cores (this runs
-            // before the Monte Carlo pool starts), joined in index order.
-            let (count, seed) = (capped(*count), seed.wrapping_add(*seed_offset));
-            let config = pathgen::PlannerConfig::default();
-            let chunk = count.div_ceil(prepare_threads()).max(1);
-            let parts: Vec<Result<Vec<RecordedPath>, pathgen::PathGenError>> = std::thread::scope(|s| {
-                let handles: Vec<_> = (0..count)
-                    .step_by(chunk)
-                    .map(|start| {
-                        let config = &config;
-                        let range = start..(start + chunk).min(count);
-                        s.spawn(move || pathgen::planner_paths_range(world, range, seed, *speed_mps, dt_s, config))
-                    })
-                    .collect();
-                handles.into_iter().map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
-            });
-            let mut paths = Vec::with_capacity(count);
-            for part in parts {
-                paths.extend(part.map_err(|e| e.to_string())?);
-            }
-            Ok(paths)
+            // Sequential: split over threads, each planner would compute every door's cost
+            // field again (about 1.5 s of the 2.5 s of 1000 floor paths), which costs more
+            // than the split saves on two cores.
+            pathgen::planner_paths(world, capped(*count), seed.wrapping_add(*seed_offset), *speed_mps, dt_s)
+                .map_err(|e| e.to_string())
         }
         PathSet::Corridor { count, room, margin_m, speed_mps } => {
             let c = CorridorSpec::from_room(world, room).map_err(|e| e.to_string())?;
@@ -190,8 +174,8 @@ fn generate_paths(
     }
 }
 
-/// Workers of the prepare stage (path planning, clause generation): the machine's cores, at
-/// most 8. Results do not depend on it (work is split by path and joined in path order).
+/// Workers of clause generation: the machine's cores, at most 8. Results do not depend on it
+/// (work is split by path and joined in path order).
 fn prepare_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8)
 }
