@@ -9,6 +9,7 @@
 //! - [`candidates`] builds candidate landmark lattices over the free floor.
 //! - [`rosmap`] loads ROS map_server occupancy maps (YAML + PGM/PNG) as maps, and draws
 //!   worlds back as such maps.
+//! - [`sight`] caches line-of-sight answers for a moving origin, exactly.
 //!
 //! Coordinates are metres in the world frame W (x right, y up); points are `[x, y]`.
 #![warn(missing_docs)]
@@ -22,6 +23,7 @@ pub mod pathgen;
 pub mod paths;
 mod polygon;
 pub mod rosmap;
+pub mod sight;
 pub mod world;
 
 pub use error::WorldError;
