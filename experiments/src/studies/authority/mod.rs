@@ -580,7 +580,6 @@ const MAX_ROUTE_SAMPLES: f64 = 1e6;
 /// lattice, the clauses of the route walked at the users' speed and sampled at the encoder
 /// period (the NBE grows from `N` until `u_p > xi`), and the greedy cover with one landmark
 /// per clause, pruned of redundant picks.
-
 fn placed(
     world: &World,
     params: &AuthorityParams,
