@@ -73,6 +73,43 @@ impl RecordedPath {
         let u = (t_s - a.t_s) / (b.t_s - a.t_s);
         [a.x_m + u * (b.x_m - a.x_m), a.y_m + u * (b.y_m - a.y_m)]
     }
+
+    /// The path's shape without its timing: the fewest samples (Ramer-Douglas-Peucker) such
+    /// that every dropped sample lies within `tolerance_m` of the polyline kept; the first and
+    /// last samples are always kept. For drawing: a 100 Hz planner path of a few thousand
+    /// samples becomes a few dozen corners at 1 cm.
+    pub fn outline(&self, tolerance_m: f64) -> Vec<[f64; 2]> {
+        let pts: Vec<[f64; 2]> = self.samples.iter().map(|s| s.position()).collect();
+        if pts.len() <= 2 {
+            return pts;
+        }
+        let mut keep = vec![false; pts.len()];
+        keep[0] = true;
+        keep[pts.len() - 1] = true;
+        // An explicit stack: a long path must not recurse thousands deep.
+        let mut spans = vec![(0usize, pts.len() - 1)];
+        while let Some((a, b)) = spans.pop() {
+            let (pa, pb) = (pts[a], pts[b]);
+            let (dx, dy) = (pb[0] - pa[0], pb[1] - pa[1]);
+            let len = dx.hypot(dy);
+            let mut worst = (0.0, a);
+            for (k, p) in pts.iter().enumerate().take(b).skip(a + 1) {
+                let (ex, ey) = (p[0] - pa[0], p[1] - pa[1]);
+                // Distance to the chord, or to its start when the chord is a point (a path
+                // that comes back where it was).
+                let d = if len > 0.0 { (dx * ey - dy * ex).abs() / len } else { ex.hypot(ey) };
+                if d > worst.0 {
+                    worst = (d, k);
+                }
+            }
+            if worst.0 > tolerance_m {
+                keep[worst.1] = true;
+                spans.push((a, worst.1));
+                spans.push((worst.1, b));
+            }
+        }
+        pts.into_iter().zip(keep).filter_map(|(p, k)| k.then_some(p)).collect()
+    }
 }
 
 /// Splits `paths` into `n_train` training paths and the rest, at random but reproducibly:
@@ -109,6 +146,50 @@ mod tests {
 
     fn path(id: u32, pts: &[(f64, f64, f64)]) -> RecordedPath {
         RecordedPath { id, samples: pts.iter().map(|&(t_s, x_m, y_m)| PathSample { t_s, x_m, y_m }).collect() }
+    }
+
+    /// Distance from `p` to the segment `a`-`b`.
+    fn to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let l2 = dx * dx + dy * dy;
+        let u = if l2 > 0.0 { (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        (p[0] - a[0] - u * dx).hypot(p[1] - a[1] - u * dy)
+    }
+
+    #[test]
+    fn outline_keeps_corners_and_every_sample_within_tolerance() {
+        // A straight leg, a quarter circle of radius 2 m, another straight leg, at 100 Hz.
+        let mut pts = Vec::new();
+        let mut t = 0.0;
+        for k in 0..500 {
+            pts.push((t, k as f64 * 0.01, 0.0));
+            t += 0.01;
+        }
+        for k in 0..=314 {
+            let a = k as f64 * 0.005;
+            pts.push((t, 5.0 + 2.0 * a.sin(), 2.0 - 2.0 * a.cos()));
+            t += 0.01;
+        }
+        let arc_end = pts.last().map(|p| (p.1, p.2)).unwrap();
+        for k in 1..300 {
+            pts.push((t, arc_end.0, arc_end.1 + k as f64 * 0.01));
+            t += 0.01;
+        }
+        let p = path(0, &pts);
+        let tol = 0.01;
+        let o = p.outline(tol);
+        assert!(o.len() < 40, "{} corners kept of {}", o.len(), pts.len());
+        assert_eq!(o.first().copied(), Some([0.0, 0.0]));
+        assert_eq!(o.last().copied(), p.samples.last().map(|s| s.position()));
+        for s in &p.samples {
+            let d = o.windows(2).map(|w| to_segment(s.position(), w[0], w[1])).fold(f64::INFINITY, f64::min);
+            assert!(d <= tol + 1e-12, "sample {:?} is {d} m from the outline", s.position());
+        }
+        // A straight path is its two ends; a path standing still is kept whole at 2 samples.
+        let line = path(1, &[(0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (2.0, 2.0, 2.0)]);
+        assert_eq!(line.outline(1e-9), vec![[0.0, 0.0], [2.0, 2.0]]);
+        let back = path(2, &[(0.0, 0.0, 0.0), (1.0, 3.0, 0.0), (2.0, 0.0, 0.0)]);
+        assert_eq!(back.outline(0.01), vec![[0.0, 0.0], [3.0, 0.0], [0.0, 0.0]]);
     }
 
     #[test]

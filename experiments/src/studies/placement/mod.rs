@@ -104,12 +104,23 @@ pub struct Placement {
     landmarks: Arc<LandmarkIndex>,
 }
 
+/// Paths drawn on the map plot and in recordings.
+const SHOWN_PATHS: usize = 200;
+/// Largest distance of a path sample from the outline drawn for it, m (well under a pixel of
+/// any map plot).
+const SHOWN_PATH_TOLERANCE_M: f64 = 0.01;
+
 /// The placement, computed once (the study's prepare stage): shard files carry it, so
 /// `locus merge` reports without optimising again.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PlacementPlan {
     candidates: Vec<[f64; 2]>,
-    paths: Vec<RecordedPath>,
+    /// How many paths the deployment was placed for.
+    path_count: usize,
+    /// The first [`SHOWN_PATHS`] of them as outlines (map plot, recordings). Not the paths
+    /// themselves: at 100 Hz those are hundreds of megabytes of JSON in every checkpoint and
+    /// shard file, and nothing after the clauses needs their samples.
+    shown_paths: Vec<Vec<[f64; 2]>>,
     validation: Vec<RecordedPath>,
     configs: Vec<Config>,
     /// The deployment validated (config index, solution index).
@@ -360,7 +371,17 @@ impl Placement {
         let cover_n = params.detection_confidence.and_then(|conf| Self::smallest_n(&configs[ci], conf));
         let chosen_n = cover_n.unwrap_or(params.cover_counters[0]);
         let sol = configs[ci].solutions.iter().position(|s| s.n == chosen_n).unwrap_or(0);
-        Ok(PlacementPlan { candidates, paths, validation, configs, chosen: (ci, sol), path_time_s, cover_n })
+        let shown_paths = paths.iter().take(SHOWN_PATHS).map(|p| p.outline(SHOWN_PATH_TOLERANCE_M)).collect();
+        Ok(PlacementPlan {
+            candidates,
+            path_count: paths.len(),
+            shown_paths,
+            validation,
+            configs,
+            chosen: (ci, sol),
+            path_time_s,
+            cover_n,
+        })
     }
 
     /// The study around a computed (or deserialised) plan.
@@ -643,11 +664,9 @@ impl Study for Placement {
     fn run(&self, prepared: &Prepared, run: usize, _threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
         // What the recording shows besides the simulated walk: the candidates, the
         // deployment and (a sample of) the paths it was placed for.
-        let shown: Vec<Vec<[f64; 2]>> =
-            self.plan.paths.iter().take(200).map(|p| p.samples.iter().map(|s| s.position()).collect()).collect();
         extra.overlay(run, "candidates", &self.plan.candidates, &[]);
         extra.overlay(run, "landmarks", self.landmarks.points(), &[]);
-        extra.overlay(run, "placement_paths", &[], &shown);
+        extra.overlay(run, "placement_paths", &[], &self.plan.shown_paths);
         let mut paths = Vec::with_capacity(self.plan.validation.len());
         let mut numerics = Numerics::default();
         for k in 0..self.plan.validation.len() {
@@ -771,7 +790,7 @@ impl Study for Placement {
             "xi_m": xi,
             "u_p_of_N_m": u_p(&self.params.camera.covariance.matrix()),
             "candidates": nc,
-            "paths": self.plan.paths.len(),
+            "paths": self.plan.path_count,
             "validation_paths": self.plan.validation.len(),
             "validation_paths_skipped": skipped,
             "configs": configs_json,
@@ -803,13 +822,8 @@ impl Study for Placement {
         let mut plots = Vec::new();
         let perr = |name: &str, e: plot::PlotError| Error::Run(format!("plot {name}: {e}"));
         let outlines = prepared.world.outline_polylines();
-        let shown: Vec<(String, Vec<[f64; 2]>)> = self
-            .plan
-            .paths
-            .iter()
-            .take(200)
-            .map(|p| (String::new(), p.samples.iter().map(|s| s.position()).collect()))
-            .collect();
+        let shown: Vec<(String, Vec<[f64; 2]>)> =
+            self.plan.shown_paths.iter().map(|p| (String::new(), p.clone())).collect();
         for c in &self.plan.configs {
             let s = &c.solutions[0];
             let chosen_pts: Vec<[f64; 2]> = s.greedy.iter().map(|&i| self.plan.candidates[i as usize]).collect();
