@@ -18,6 +18,7 @@
 //!   what they declare interest in.
 #![warn(missing_docs)]
 
+pub mod faults;
 pub mod physics;
 pub mod process;
 pub mod queue;
@@ -26,6 +27,7 @@ pub mod sim;
 pub mod telemetry;
 pub mod time;
 
+pub use faults::{Fault, FaultKind, FaultPlan, FaultReport, Window};
 pub use process::Sensors;
 pub use process::camera::CameraConfig;
 pub use process::rfid::{Beam, Gen2Config, ReaderConfig, ReaderMode, ReaderStats};

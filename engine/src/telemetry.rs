@@ -147,6 +147,22 @@ pub enum EventKind {
         /// Why, as the estimator said.
         reason: String,
     },
+    /// A fault of the run ([`crate::faults`]) became active; sent to every robot it concerns.
+    FaultStarted {
+        /// The fault (index in the experiment's `faults`).
+        fault: usize,
+        /// Its kind ([`crate::FaultKind::name`]).
+        kind: &'static str,
+        /// A slip zone's polygon (world frame, m); empty for other kinds.
+        region: Vec<[f64; 2]>,
+    },
+    /// A fault's window ended (not sent when it outlasts the run).
+    FaultEnded {
+        /// The fault (index in the experiment's `faults`).
+        fault: usize,
+        /// Its kind.
+        kind: &'static str,
+    },
 }
 
 impl EventKind {
@@ -162,6 +178,8 @@ impl EventKind {
             EventKind::TagRead { .. } => EventMask::TAG_READ,
             EventKind::CovarianceRepaired { .. } => EventMask::COVARIANCE_REPAIRED,
             EventKind::EstimatorStepRejected { .. } => EventMask::ESTIMATOR_STEP_REJECTED,
+            EventKind::FaultStarted { .. } => EventMask::FAULT_STARTED,
+            EventKind::FaultEnded { .. } => EventMask::FAULT_ENDED,
         }
     }
 }
@@ -193,6 +211,10 @@ impl EventMask {
     pub const COVARIANCE_REPAIRED: Self = Self(1 << 7);
     /// [`EventKind::EstimatorStepRejected`].
     pub const ESTIMATOR_STEP_REJECTED: Self = Self(1 << 8);
+    /// [`EventKind::FaultStarted`].
+    pub const FAULT_STARTED: Self = Self(1 << 9);
+    /// [`EventKind::FaultEnded`].
+    pub const FAULT_ENDED: Self = Self(1 << 10);
 
     /// Both sets.
     pub const fn union(self, other: Self) -> Self {

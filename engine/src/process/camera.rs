@@ -5,6 +5,7 @@
 //! [`locus_sensors::camera`] and [`locus_sensors::rgbd`], the same the filters predict with.
 
 use super::{EncoderPass, NoEvent, Process, RobotSetup};
+use crate::faults::{Fault, FaultKind};
 use crate::rng::{ChaCha8Rng, stream_for};
 use crate::sim::config::{EngineError, SimConfig};
 use crate::sim::robot::{EstimatorFailure, RobotCore};
@@ -35,6 +36,9 @@ pub(crate) struct CameraState {
     rng: ChaCha8Rng,
     /// Landmarks in view (reused buffer).
     visible: Vec<u32>,
+    /// The run's camera faults (blackouts, occlusions) that concern this robot, as
+    /// `(fault index, fault)`.
+    faults: Vec<(usize, Fault)>,
     /// No reading before this time, ns (see [`CameraConfig::reading_period_ns`]).
     next_reading_ns: u64,
     /// A detection made during the (parallel) encoder pass, reported after it: the landmark
@@ -74,6 +78,13 @@ impl CameraProcess {
             cameras.push(Some(Box::new(CameraState {
                 cfg: cc.clone(),
                 rng: stream_for(cfg.seed, cfg.run, r.entity, "camera"),
+                faults: (cfg.faults.faults.iter().enumerate())
+                    .filter(|(_, f)| {
+                        matches!(f.kind, FaultKind::CameraBlackout | FaultKind::LandmarkOcclusion { .. })
+                            && f.concerns(index)
+                    })
+                    .map(|(k, f)| (k, f.clone()))
+                    .collect(),
                 visible: Vec::new(),
                 next_reading_ns: 0,
                 detected: None,
@@ -111,9 +122,25 @@ fn look(r: &mut RobotCore, cam: &mut CameraState, s: &super::Sample<'_>) -> Resu
     if s.now.0 < cam.next_reading_ns {
         return Ok(());
     }
+    // A blacked-out camera reads nothing (and reads again at the first sample after).
+    if let Some((k, _)) =
+        cam.faults.iter().find(|(_, f)| matches!(f.kind, FaultKind::CameraBlackout) && f.window.contains(s.now))
+    {
+        r.fault_effects[*k] += 1;
+        return Ok(());
+    }
     cam.next_reading_ns = s.now.0.saturating_add(cam.cfg.reading_period_ns);
     let truth = &s.truth;
     cam.cfg.aruco.visible(s.world, &cam.cfg.landmarks, truth, &mut cam.visible);
+    for (k, f) in &cam.faults {
+        if let FaultKind::LandmarkOcclusion { landmarks } = &f.kind
+            && f.window.contains(s.now)
+        {
+            let before = cam.visible.len();
+            cam.visible.retain(|l| !landmarks.contains(l));
+            r.fault_effects[*k] += (before - cam.visible.len()) as u64;
+        }
+    }
     // Each landmark in view is detected independently; one detection gives the fix.
     let mut fix = None;
     for &l in &cam.visible {

@@ -1,6 +1,7 @@
 //! What a simulation is built from: robots, run-wide settings, the builder, and the errors of
 //! building and running one.
 
+use crate::faults::{FaultPlan, FaultReport};
 use crate::process::Sensors;
 use crate::process::uwb::RadioConfig;
 use crate::sim::Simulation;
@@ -124,6 +125,11 @@ impl SimulationBuilder {
         self.cfg.radio = Some(Arc::new(radio));
         self
     }
+    /// The faults injected into the run.
+    pub fn faults(mut self, faults: FaultPlan) -> Self {
+        self.cfg.faults = Arc::new(faults);
+        self
+    }
     /// End the run as soon as every drive has finished.
     pub fn stop_when_drives_finish(mut self, yes: bool) -> Self {
         self.cfg.stop_when_drives_finish = yes;
@@ -160,6 +166,8 @@ pub struct SimConfig {
     pub threads: usize,
     /// The UWB radio system (anchors, PHY, medium); `None`: no robot ranges.
     pub radio: Option<Arc<RadioConfig>>,
+    /// Faults injected into the run (none by default).
+    pub faults: Arc<FaultPlan>,
 }
 
 impl Default for SimConfig {
@@ -173,6 +181,7 @@ impl Default for SimConfig {
             stop_when_drives_finish: false,
             threads: 1,
             radio: None,
+            faults: Arc::default(),
         }
     }
 }
@@ -256,6 +265,8 @@ pub struct RunReport {
     /// repairs and steps refused for a numerical reason (see [`crate::sim::robot`]). All
     /// zero in a well-posed run.
     pub numerics: Vec<Vec<EstimatorNumerics>>,
+    /// Per fault of [`SimConfig::faults`], in its order: what it did (empty without faults).
+    pub faults: Vec<FaultReport>,
 }
 
 impl RunReport {

@@ -13,6 +13,7 @@ mod start;
 #[cfg(test)]
 mod tests;
 
+use crate::faults::{FaultKind, FaultReport};
 use crate::physics::Physics;
 use crate::process::uwb::RadioReport;
 use crate::process::{CoreRefs, EncoderPass, ProcessEvent, Processes, RobotSetup};
@@ -33,11 +34,20 @@ use std::sync::Arc;
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Ev {
     Physics,
-    Odometry { period_ns: u64 },
-    Control { period_ns: u64 },
+    Odometry {
+        period_ns: u64,
+    },
+    Control {
+        period_ns: u64,
+    },
     Log,
     End,
     Process(ProcessEvent),
+    /// Fault `index` starts (or ends): scheduled only for sinks that want fault events.
+    Fault {
+        index: usize,
+        started: bool,
+    },
 }
 
 /// A simulation of robots in one world for one Monte Carlo run.
@@ -60,6 +70,8 @@ pub struct Simulation {
     events: u64,
     physics_ticks: u64,
     contacts: Vec<u64>,
+    /// Per robot: the collision-stop faults that concern it.
+    stops: Vec<Vec<usize>>,
     started: bool,
     ended: bool,
 }
@@ -89,6 +101,10 @@ impl Simulation {
         if cfg.threads == 0 {
             return Err(EngineError::Config { field: "threads".into(), message: "must be at least 1".into() });
         }
+        let anchors = cfg.radio.as_ref().map_or(0, |r| r.anchors.len());
+        cfg.faults
+            .validate(robots.len(), anchors)
+            .map_err(|(field, message)| EngineError::Config { field, message })?;
         let dt_s = cfg.physics_tick_ns as f64 / 1e9;
         let mut physics = Physics::new(&world, dt_s);
         let mut cores = Vec::with_capacity(robots.len());
@@ -148,6 +164,8 @@ impl Simulation {
                 start: rc.start,
                 odometry_period_ns: rc.odometry_period_ns,
                 control_period_ns: rc.control_period_ns,
+                index,
+                faults: cfg.faults.clone(),
             });
             infos.push(RobotInfo {
                 index,
@@ -168,7 +186,16 @@ impl Simulation {
             .map(|(index, config)| RobotSetup { index, entity: config.noise_entity.unwrap_or(index as u64), config })
             .collect();
         let processes = Processes::new(&cfg, &setups)?;
+        let stops = (0..cores.len())
+            .map(|i| {
+                (cfg.faults.faults.iter().enumerate())
+                    .filter(|(_, f)| matches!(f.kind, FaultKind::CollisionStop) && f.concerns(i))
+                    .map(|(k, _)| k)
+                    .collect()
+            })
+            .collect();
         let mut sim = Self {
+            stops,
             contacts: vec![0; cores.len()],
             cfg,
             world,
@@ -277,6 +304,16 @@ impl Simulation {
             for r in &mut self.robots {
                 r.report_numerics = self.report_numerics;
             }
+            // Fault boundaries are telemetry only (each fault checks its window where it
+            // acts), so they are queued only for a sink that wants them.
+            if self.interests.wants(EventMask::FAULT_STARTED.union(EventMask::FAULT_ENDED)) {
+                for (index, f) in self.cfg.faults.faults.iter().enumerate() {
+                    self.queue.push(SimTime(f.window.from_ns), Phase::Sensor, Ev::Fault { index, started: true });
+                    if f.window.to_ns <= self.cfg.duration_ns {
+                        self.queue.push(SimTime(f.window.to_ns), Phase::Sensor, Ev::Fault { index, started: false });
+                    }
+                }
+            }
             if self.interests.planned_paths {
                 let infos: Vec<RobotInfo> = self
                     .infos
@@ -309,6 +346,13 @@ impl Simulation {
             physics_ticks: self.physics_ticks,
             contacts: self.contacts.clone(),
             numerics: self.robots.iter().map(RobotCore::numerics).collect(),
+            faults: (self.cfg.faults.faults.iter().enumerate())
+                .map(|(k, f)| FaultReport {
+                    effects: self.robots.iter().map(|r| r.fault_effects[k]).sum(),
+                    robots_affected: self.robots.iter().filter(|r| r.fault_effects[k] > 0).count() as u64,
+                    active_ns: f.window.active_ns(self.now),
+                })
+                .collect(),
         }
     }
 
@@ -330,8 +374,19 @@ impl Simulation {
         let t = self.now;
         match ev {
             Ev::Physics => {
-                for (i, r) in self.robots.iter().enumerate() {
-                    self.physics.command(i, r.command.v_mps, r.command.omega_radps);
+                // This tick integrates [t - tick, t): a stop over [from, to) holds the ticks
+                // that start within it.
+                let tick_start = SimTime(t.0.saturating_sub(self.cfg.physics_tick_ns));
+                for (i, r) in self.robots.iter_mut().enumerate() {
+                    // A body stopped as by a collision ignores its command.
+                    let stop = self.stops[i].iter().find(|&&k| self.cfg.faults.faults[k].window.contains(tick_start));
+                    match stop {
+                        Some(&k) => {
+                            r.fault_effects[k] += 1;
+                            self.physics.command(i, 0.0, 0.0);
+                        }
+                        None => self.physics.command(i, r.command.v_mps, r.command.omega_radps),
+                    }
                 }
                 let contacts = self.physics.step();
                 self.physics_ticks += 1;
@@ -388,6 +443,22 @@ impl Simulation {
             Ev::Process(e) => {
                 let (processes, mut core) = self.core_refs(sink);
                 processes.handle(e, &mut core)?;
+            }
+            Ev::Fault { index, started } => {
+                let f = &self.cfg.faults.faults[index];
+                let region = match &f.kind {
+                    FaultKind::SlipZone { polygon, .. } => polygon.clone(),
+                    _ => Vec::new(),
+                };
+                let name = f.kind.name();
+                for robot in (0..self.robots.len()).filter(|&i| f.concerns(i)) {
+                    let kind = if started {
+                        EventKind::FaultStarted { fault: index, kind: name, region: region.clone() }
+                    } else {
+                        EventKind::FaultEnded { fault: index, kind: name }
+                    };
+                    self.emit(sink, robot, kind);
+                }
             }
         }
         Ok(())

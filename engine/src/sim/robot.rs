@@ -13,6 +13,7 @@
 //! ends the run: the simulation itself produced it, which is a bug to see, not a filter's
 //! limit to count.
 
+use crate::faults::{FaultKind, FaultPlan, bbox_diagonal_m, point_in_polygon, slipped, told_slip_body};
 use crate::rng::ChaCha8Rng;
 use crate::telemetry::{EstimateSample, EventKind, Interests, SimEvent, Sink};
 use crate::time::SimTime;
@@ -22,6 +23,7 @@ use locus_robots::kinematics::{Body, OdometryInput, TurnLimits};
 use locus_sensors::MeasurementModel;
 use locus_worlds::Pose;
 use nalgebra::DVector;
+use std::sync::Arc;
 
 /// An estimator failure inside a per-robot pass: the estimator's label and the error. The
 /// core turns it into [`crate::EngineError::Estimator`] with the robot's name and the time.
@@ -93,6 +95,15 @@ pub struct RobotCore {
     pub(crate) report_numerics: bool,
     /// Those events since the core last sent them, in the order they happened.
     pub(crate) numerics_events: Vec<EventKind>,
+    /// Its index in the simulation.
+    pub(crate) index: usize,
+    /// The run's faults (shared by every robot and process).
+    faults: Arc<FaultPlan>,
+    /// The slip zones that concern this robot, as `(fault index, bounding-box diagonal m)`.
+    slip_zones: Vec<(usize, f64)>,
+    /// Per fault of the run: its effects on this robot so far (see
+    /// [`crate::faults::FaultKind::effect`]); empty without faults.
+    pub(crate) fault_effects: Vec<u64>,
 }
 
 /// What a robot is built from (see [`crate::RobotConfig`]).
@@ -106,6 +117,9 @@ pub(crate) struct RobotParts {
     pub start: Pose,
     pub odometry_period_ns: u64,
     pub control_period_ns: u64,
+    /// Its index in the simulation (which faults concern it).
+    pub index: usize,
+    pub faults: Arc<FaultPlan>,
 }
 
 impl RobotCore {
@@ -113,6 +127,18 @@ impl RobotCore {
         let labels = p.estimators.iter().map(|e| e.label()).collect();
         let turn = p.body.turn_limits();
         let rejected_steps = vec![0; p.estimators.len()];
+        let slip_zones = p
+            .faults
+            .faults
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| f.concerns(p.index))
+            .filter_map(|(k, f)| match &f.kind {
+                FaultKind::SlipZone { polygon, .. } => Some((k, bbox_diagonal_m(polygon))),
+                _ => None,
+            })
+            .collect();
+        let fault_effects = vec![0; p.faults.faults.len()];
         let mut r = Self {
             name: p.name,
             body: p.body,
@@ -134,6 +160,10 @@ impl RobotCore {
             rejected_steps,
             report_numerics: false,
             numerics_events: Vec::new(),
+            index: p.index,
+            faults: p.faults,
+            slip_zones,
+            fault_effects,
         };
         r.samples = r.snapshot();
         r
@@ -187,9 +217,26 @@ impl RobotCore {
     /// sample read through the noisy encoder model predicts every estimator.
     fn odometry_step(&mut self, pose: Pose, t: SimTime) -> Result<OdometryInput, EstimatorFailure> {
         let dt_s = (t.0 - self.last_odometry_time.0) as f64 / 1e9;
-        let truth = self.body.true_input(&self.last_odometry_pose, &pose, dt_s);
+        let mut truth = self.body.true_input(&self.last_odometry_pose, &pose, dt_s);
+        // Inside a slip zone (the body's position at the end of the interval decides; the
+        // first zone that holds it applies) the wheels turn more than the body moves.
+        let mut told_body = None;
+        for &(k, diagonal_m) in &self.slip_zones {
+            let f = &self.faults.faults[k];
+            if let FaultKind::SlipZone { polygon, slip } = &f.kind
+                && f.window.contains(t)
+                && point_in_polygon(pose.position(), polygon)
+            {
+                truth = slipped(&truth, *slip);
+                self.fault_effects[k] += 1;
+                if self.faults.told {
+                    told_body = Some(told_slip_body(&self.body, *slip, diagonal_m));
+                }
+                break;
+            }
+        }
         let reading = self.body.sample_reading(&truth, &mut self.odometry_rng);
-        let body = &self.body;
+        let body = told_body.as_ref().unwrap_or(&self.body);
         let events = self.report_numerics.then_some(&mut self.numerics_events);
         step_all(&mut self.estimators, &mut self.rejected_steps, &self.labels, events, |e| e.predict(body, &reading))?;
         self.last_odometry_pose = pose;
@@ -339,6 +386,8 @@ mod tests {
             start,
             odometry_period_ns: 10 * MS,
             control_period_ns: 10 * MS,
+            index: 0,
+            faults: Arc::default(),
         })
     }
 

@@ -92,6 +92,8 @@ fn kind_name(kind: &EventKind) -> &'static str {
         EventKind::TagRead { .. } => "tag_read",
         EventKind::CovarianceRepaired { .. } => "covariance_repaired",
         EventKind::EstimatorStepRejected { .. } => "estimator_step_rejected",
+        EventKind::FaultStarted { .. } => "fault_started",
+        EventKind::FaultEnded { .. } => "fault_ended",
     }
 }
 
@@ -546,4 +548,222 @@ fn commands_reach_the_body_within_its_turn_limits() {
         assert!((omega[flip + k].1 - want).abs() < 1e-9, "{:?} at tick {k} of the flip", omega[flip + k]);
     }
     assert_eq!(omega[flip + 31].1, -0.5);
+}
+
+mod faults {
+    //! Each fault's effect where its model lives, and its count.
+    use super::*;
+    use crate::faults::{Fault, FaultKind, FaultPlan, Window};
+    use crate::telemetry::NullSink;
+    use locus_robots::kinematics::OdometryInput;
+
+    fn plan(kind: FaultKind, from_ms: u64, to_ms: u64) -> Arc<FaultPlan> {
+        let window = Window { from_ns: from_ms * MS, to_ns: to_ms * MS };
+        Arc::new(FaultPlan { faults: vec![Fault { kind, window, robots: None }], told: false })
+    }
+
+    /// A noise-free unicycle (k = 0: a reading is the true wheel motion, or the slip's
+    /// over-reading of it) drives along +x at 1 m/s from x = -5 through a slip zone over
+    /// x in [-3, -1] (slip 0.25, active the whole run): inside, the encoders' travel is the
+    /// body's divided by 0.75; outside, the same.
+    #[test]
+    fn a_slip_zone_makes_the_encoders_over_read_inside_it_only() {
+        let world = arena(10.0, 10.0);
+        let start = Pose::new(-5.0, 0.0, 0.0);
+        let r = robot("r", start, Drive::straight(&start, 1.0, None).unwrap(), 0.0);
+        let zone = vec![[-3.0, -2.0], [-1.0, -2.0], [-1.0, 2.0], [-3.0, 2.0]];
+        let faults = plan(FaultKind::SlipZone { polygon: zone, slip: 0.25 }, 0, 10_000);
+        let mut s = sim(&world, vec![r], SimConfig { faults, ..cfg(5_000 * MS) });
+        let (mut inside, mut outside) = (0, 0);
+        let mut last = s.true_pose(0);
+        for k in 1..=400 {
+            s.run_until(SimTime(k * 10 * MS), 0, &mut NullSink).unwrap();
+            let now = s.true_pose(0);
+            let travel = (now.x_m - last.x_m).hypot(now.y_m - last.y_m);
+            let Some(OdometryInput::Wheels { left_m, right_m }) = s.robots[0].last_encoder_reading() else {
+                panic!("wheel readings")
+            };
+            let read = 0.5 * (left_m + right_m);
+            if travel > 1e-3 {
+                if now.x_m > -3.0 && now.x_m < -1.0 {
+                    assert!((read * 0.75 - travel).abs() < 1e-9, "inside: read {read}, travelled {travel}");
+                    inside += 1;
+                } else if now.x_m < -3.0 || now.x_m > -1.0 {
+                    assert!((read - travel).abs() < 1e-9, "outside: read {read}, travelled {travel}");
+                    outside += 1;
+                }
+            }
+            last = now;
+        }
+        assert!(inside > 150 && outside > 150, "inside {inside}, outside {outside}");
+        let report = s.report();
+        // Samples straddling the zone's edges count too (the end of the interval decides).
+        let effects = report.faults[0].effects;
+        assert!(effects >= inside as u64 && effects <= inside as u64 + 2, "{effects} vs {inside}");
+        assert_eq!(report.faults[0].robots_affected, 1);
+    }
+
+    /// Robot b's camera sees a landmark at every encoder sample (100 Hz); blacked out over
+    /// [200, 600) ms it detects none there, every one outside, and the fault counts the 40
+    /// suppressed readings. The run's events include the window's start and end.
+    #[test]
+    fn a_camera_blackout_suppresses_every_detection_in_its_window() {
+        let world = arena(10.0, 10.0);
+        let b = Pose::new(-5.0, -5.0, std::f64::consts::FRAC_PI_2);
+        let mut rb = robot("b", b, Drive::straight(&b, 0.5, None).unwrap(), 0.004);
+        rb.sensors.camera = Some(camera(10.0, 10.0, 0.0));
+        let faults = plan(FaultKind::CameraBlackout, 200, 600);
+        let mut s = sim(&world, vec![rb], SimConfig { faults, ..cfg(1_000 * MS) });
+        let mut rec = Recorder::wanting(
+            EventMask::LANDMARK_DETECTED.union(EventMask::FAULT_STARTED).union(EventMask::FAULT_ENDED),
+        );
+        let report = s.run(0, &mut rec).unwrap();
+        let times: Vec<u64> = rec
+            .events()
+            .filter(|(_, e)| matches!(e.kind, EventKind::LandmarkDetected { .. }))
+            .map(|(t, _)| t.0 / MS)
+            .collect();
+        assert!(times.iter().all(|t| *t < 200 || *t >= 600), "{times:?}");
+        assert_eq!(times.len(), 100 - 40);
+        assert_eq!(report.faults[0].effects, 40);
+        let bounds: Vec<(u64, &str)> = rec
+            .events()
+            .filter_map(|(t, e)| match e.kind {
+                EventKind::FaultStarted { kind, .. } => Some((t.0 / MS, kind)),
+                EventKind::FaultEnded { kind, .. } => Some((t.0 / MS, kind)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(bounds, vec![(200, "camera_blackout"), (600, "camera_blackout")]);
+        assert_eq!(report.faults[0].active_ns, 400 * MS);
+    }
+
+    /// Occluding every landmark of the deployment over [0, 500) ms leaves no detection there.
+    #[test]
+    fn occluded_landmarks_are_not_detected() {
+        let world = arena(10.0, 10.0);
+        let b = Pose::new(-5.0, -5.0, std::f64::consts::FRAC_PI_2);
+        let mut rb = robot("b", b, Drive::straight(&b, 0.5, None).unwrap(), 0.004);
+        rb.sensors.camera = Some(camera(10.0, 10.0, 0.0));
+        let faults = plan(FaultKind::LandmarkOcclusion { landmarks: (0..400).collect() }, 0, 500);
+        let mut s = sim(&world, vec![rb], SimConfig { faults, ..cfg(1_000 * MS) });
+        let mut rec = Recorder::wanting(EventMask::LANDMARK_DETECTED);
+        let report = s.run(0, &mut rec).unwrap();
+        let times: Vec<u64> = rec.events().map(|(t, _)| t.0 / MS).collect();
+        assert!(times.iter().all(|t| *t >= 500) && times.len() == 51, "{times:?}");
+        assert!(report.faults[0].effects >= 50, "at least one landmark hidden per sample");
+    }
+
+    /// A robot stopped over [500, 1000) ms stays where it was, then drives on; the fault
+    /// counts the 50 physics ticks it held.
+    #[test]
+    fn a_collision_stop_holds_the_body_still() {
+        let world = arena(10.0, 10.0);
+        let a = Pose::new(-5.0, 0.0, 0.0);
+        let r = robot("a", a, Drive::straight(&a, 1.0, None).unwrap(), 0.004);
+        let faults = plan(FaultKind::CollisionStop, 500, 1_000);
+        let mut s = sim(&world, vec![r], SimConfig { faults, ..cfg(2_000 * MS) });
+        s.run_until(SimTime(510 * MS), 0, &mut NullSink).unwrap();
+        let held = s.true_pose(0);
+        s.run_until(SimTime(1_000 * MS), 0, &mut NullSink).unwrap();
+        let p = s.true_pose(0);
+        assert!((p.x_m - held.x_m).hypot(p.y_m - held.y_m) < 1e-6, "{held:?} -> {p:?}");
+        let report = s.run(0, &mut NullSink).unwrap();
+        assert!(s.true_pose(0).x_m > held.x_m + 0.5, "it drives on after the stop");
+        assert_eq!(report.faults[0].effects, 50);
+    }
+
+    fn ranging_with(faults: Arc<FaultPlan>, duration_ns: u64) -> Simulation {
+        let s = ranging(duration_ns);
+        let world = s.world.clone();
+        let robots = vec![{
+            let start = Pose::new(-4.5, -1.8, 0.0);
+            let mut r = robot("r", start, Drive::straight(&start, 0.5, Some(3.0)).unwrap(), 0.004);
+            r.estimators = vec![EstimatorSpec::Ekf];
+            r.initial_covariance = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.0025));
+            r.sensors.tag = Some(TagConfig { trigger: TriggerSpec::Periodic { f_hz: 5.0 } });
+            r
+        }];
+        sim(&world, robots, SimConfig { faults, ..s.cfg.clone() })
+    }
+
+    /// Every exchange's range, `(time ms, anchor, range)`.
+    fn exchanges(s: &mut Simulation) -> Vec<(u64, usize, Option<f64>, [f64; 2])> {
+        let mut rec = Recorder::wanting(EventMask::RANGING);
+        s.run(0, &mut rec).unwrap();
+        rec.events()
+            .filter_map(|(t, e)| match e.kind {
+                EventKind::Ranging { anchor, range_m, tag_position, .. } => {
+                    Some((t.0 / MS, anchor, range_m, tag_position))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Anchor 0 in an outage over [1, 3) s: every exchange with it that starts there is lost,
+    /// every other one (no collisions: one tag) gives a range, and the fault counts exactly the
+    /// lost polls.
+    #[test]
+    fn an_anchor_outage_drops_exactly_its_frames_in_the_window() {
+        let mut s = ranging_with(plan(FaultKind::AnchorOutage { anchors: vec![0] }, 1_000, 3_000), 4_000 * MS);
+        let ex = exchanges(&mut s);
+        // An exchange is reported ~1 ms after its poll ends; its poll decides.
+        let lost: Vec<_> = ex.iter().filter(|e| e.2.is_none()).collect();
+        assert!(lost.iter().all(|e| e.1 == 0 && e.0 >= 1_000 && e.0 <= 3_001), "{lost:?}");
+        let in_window = ex.iter().filter(|e| e.1 == 0 && e.0 > 1_001 && e.0 < 3_000).count();
+        assert!(in_window >= 9 && lost.len() >= in_window, "{in_window} exchanges with anchor 0 in the window");
+        let report = s.report();
+        assert_eq!(report.faults[0].effects, lost.len() as u64);
+        let radio = s.radio_report().unwrap();
+        assert_eq!(radio.tags[0].as_ref().unwrap().frames_lost_fault, lost.len() as u64);
+    }
+
+    /// Interference with p = 0.3 over the whole run: an SS-TWR exchange needs its poll and its
+    /// response, so it gives a range with probability 0.49; the share of ranges lies within 4
+    /// binomial standard errors of it.
+    #[test]
+    fn interference_loses_frames_at_its_probability() {
+        let mut s = ranging_with(plan(FaultKind::RadioInterference { loss_probability: 0.3 }, 0, 100_000), 60_000 * MS);
+        let ex = exchanges(&mut s);
+        let n = ex.len() as f64;
+        let ranges = ex.iter().filter(|e| e.2.is_some()).count() as f64;
+        let sigma = (0.49 * 0.51 / n).sqrt();
+        assert!(n > 1000.0 && (ranges / n - 0.49).abs() < 4.0 * sigma, "{ranges} of {n}");
+        let lost = n - ranges;
+        assert_eq!(s.report().faults[0].effects, lost as u64);
+    }
+
+    /// An NLOS burst of +1 m (no extra noise) on anchor 2 over [1, 3) s: its ranges there are
+    /// the true distance + 1 m within the radio's noise (sigma 0.1 m; NLOS bias of walls at
+    /// most 0.3 m + 4 sigma of the extra noise), the others are not biased.
+    #[test]
+    fn an_nlos_burst_biases_its_anchors_ranges_in_its_window() {
+        let faults = plan(FaultKind::NlosBurst { anchors: vec![2], bias_m: 1.0, sigma_m: 0.0 }, 1_000, 3_000);
+        let mut s = ranging_with(faults, 4_000 * MS);
+        let anchor2 = s.cfg.radio.as_ref().unwrap().anchors[2];
+        let ex = exchanges(&mut s);
+        let mut biased = 0;
+        for (t, a, r, pos) in &ex {
+            let Some(r) = r else { continue };
+            let d = (anchor2[0] - pos[0]).hypot(anchor2[1] - pos[1]);
+            if *a == 2 && *t > 1_002 && *t < 3_000 {
+                assert!((r - d - 1.0).abs() < 0.5, "t {t}: range {r}, distance {d}");
+                biased += 1;
+            } else if *a == 2 && (*t < 1_000 || *t > 3_002) {
+                assert!((r - d).abs() < 0.9, "t {t}: range {r}, distance {d}");
+            }
+        }
+        assert!(biased >= 9);
+        assert!(s.report().faults[0].effects >= biased);
+    }
+
+    /// A fault naming an anchor that does not exist is refused with its field.
+    #[test]
+    fn a_fault_out_of_range_is_a_config_error() {
+        let s = ranging(1_000 * MS);
+        let faults = plan(FaultKind::AnchorOutage { anchors: vec![9] }, 0, 10);
+        let err = Simulation::new(s.world.clone(), vec![], SimConfig { faults, ..s.cfg.clone() });
+        assert!(matches!(err, Err(EngineError::Config { field, .. }) if field == "faults[0].anchors"));
+    }
 }

@@ -87,6 +87,7 @@ fn count_loss(stats: &mut TagStats, loss: Loss) {
     match loss {
         Loss::Collision => stats.frames_collided += 1,
         Loss::Range | Loss::HalfDuplex => stats.frames_out_of_range += 1,
+        Loss::Fault => stats.frames_lost_fault += 1,
     }
 }
 
@@ -187,7 +188,11 @@ impl UwbProcess {
         let resp_end = resp_start + resp.airtime_ns;
         // The tag listens until the answer has ended (or would have: its timeout).
         tag.stats.rx_ns += resp_end - t;
-        match radio.medium.receive(&flight.poll, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg) {
+        let mut heard = radio.medium.receive(&flight.poll, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg);
+        if heard.is_ok() && self.faults.drops(&mut ctx.robots[robot], ctx.now, Some(a)) {
+            heard = Err(Loss::Fault);
+        }
+        match heard {
             Ok(()) if radio.anchors[a].engaged.is_none() => {
                 radio.anchors[a].engaged = Some(robot);
                 let frame = Frame {
@@ -223,10 +228,15 @@ impl UwbProcess {
         let Some(flight) = round.flight.as_mut() else { return };
         let Some(response) = flight.response else { return };
         let a = flight.anchor;
-        match radio.medium.receive(&response, Device::Tag(robot), pos, &radio.cfg) {
+        let mut heard = radio.medium.receive(&response, Device::Tag(robot), pos, &radio.cfg);
+        if heard.is_ok() && self.faults.drops(&mut ctx.robots[robot], ctx.now, None) {
+            heard = Err(Loss::Fault);
+        }
+        match heard {
             Ok(()) => match radio.cfg.twr {
                 TwrScheme::SsTwr => {
                     let range = radio.measure_range(ctx.world, a, pos, tag.clock_ppm, &mut tag.rng);
+                    let range = self.faults.bias(&mut ctx.robots[robot], ctx.now, a, range);
                     round.ranges.push((a, range));
                     tag.stats.ranges += 1;
                     radio.anchors[a].engaged = None;
@@ -262,9 +272,14 @@ impl UwbProcess {
         let Some(flight) = round.flight.as_ref() else { return };
         let Some(last) = flight.last else { return };
         let a = flight.anchor;
-        match radio.medium.receive(&last, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg) {
+        let mut heard = radio.medium.receive(&last, Device::Anchor(a), radio.cfg.anchors[a], &radio.cfg);
+        if heard.is_ok() && self.faults.drops(&mut ctx.robots[robot], ctx.now, Some(a)) {
+            heard = Err(Loss::Fault);
+        }
+        match heard {
             Ok(()) => {
                 let range = radio.measure_range(ctx.world, a, pos, tag.clock_ppm, &mut tag.rng);
+                let range = self.faults.bias(&mut ctx.robots[robot], ctx.now, a, range);
                 round.ranges.push((a, range));
                 tag.stats.ranges += 1;
             }

@@ -163,6 +163,9 @@ pub enum Loss {
     HalfDuplex,
     /// Another audible frame overlapped it.
     Collision,
+    /// A fault took it: the anchor was in an outage, or interference destroyed it
+    /// ([`crate::faults`]).
+    Fault,
 }
 
 /// Frames on air (recent ones kept for overlap checks) and channel-time accounting.
@@ -279,6 +282,8 @@ pub struct TagStats {
     pub frames_collided: u64,
     /// Frames of its exchanges lost because the receiver was out of range or half duplex.
     pub frames_out_of_range: u64,
+    /// Frames of its exchanges lost to a fault (an anchor outage, interference).
+    pub frames_lost_fault: u64,
     /// Polls an anchor ignored because it was busy with another tag's exchange.
     pub anchor_busy: u64,
     /// Exchanges dropped by CSMA after too many busy channels.

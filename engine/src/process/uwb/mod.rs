@@ -14,8 +14,10 @@ pub mod medium;
 pub use medium::{Access, Device, Frame, Loss, Medium, RadioConfig, RadioReport, TagStats};
 
 use super::{Context, EncoderPass, Process, RobotSetup};
+use crate::faults::{FAULT_ENTITY_BASE, FaultKind, FaultPlan};
 use crate::rng::{ChaCha8Rng, stream_for};
 use crate::sim::config::{EngineError, SimConfig};
+use crate::sim::robot::RobotCore;
 use crate::telemetry::{EventKind, EventMask};
 use crate::time::SimTime;
 use locus_robots::triggers::{Trigger, TriggerSpec};
@@ -23,6 +25,7 @@ use locus_sensors::RangeToPoints;
 use locus_sensors::uwb::Exchange;
 use nalgebra::DVector;
 use rand::RngExt;
+use rand_distr::{Distribution, StandardNormal};
 use std::sync::Arc;
 
 /// A robot's UWB tag.
@@ -98,9 +101,96 @@ struct RadioState {
     frames: u64,
 }
 
+/// The faults the radio applies: outages, NLOS bursts, interference ([`crate::faults`]).
+pub(crate) struct RadioFaults {
+    plan: Arc<FaultPlan>,
+    /// Per fault: its own stream (interference losses, NLOS noise), for the kinds that draw.
+    rngs: Vec<Option<ChaCha8Rng>>,
+}
+
+impl RadioFaults {
+    fn build(cfg: &SimConfig) -> Self {
+        let plan = cfg.faults.clone();
+        let rngs = (plan.faults.iter().enumerate())
+            .map(|(k, f)| match f.kind {
+                FaultKind::RadioInterference { .. } | FaultKind::NlosBurst { .. } => {
+                    Some(stream_for(cfg.seed, cfg.run, FAULT_ENTITY_BASE + k as u64, f.kind.name()))
+                }
+                _ => None,
+            })
+            .collect();
+        Self { plan, rngs }
+    }
+
+    /// Whether a fault takes a frame of `robot`'s exchange now: `to_anchor` is the anchor of
+    /// a poll or a final (which an anchor in an outage does not hear); every frame may fall to
+    /// interference. The fault that took it counts it on the robot.
+    pub(crate) fn drops(&mut self, robot: &mut RobotCore, t: SimTime, to_anchor: Option<usize>) -> bool {
+        for (k, f) in self.plan.faults.iter().enumerate() {
+            if !f.hits(robot.index, t) {
+                continue;
+            }
+            let dropped = match &f.kind {
+                FaultKind::AnchorOutage { anchors } => to_anchor.is_some_and(|a| anchors.contains(&a)),
+                FaultKind::RadioInterference { loss_probability } => match &mut self.rngs[k] {
+                    Some(rng) => rng.random::<f64>() < *loss_probability,
+                    None => false,
+                },
+                _ => false,
+            };
+            if dropped {
+                robot.fault_effects[k] += 1;
+                return true;
+            }
+        }
+        false
+    }
+
+    /// A range to `anchor` measured now, with the bias and noise of an NLOS burst on it.
+    pub(crate) fn bias(&mut self, robot: &mut RobotCore, t: SimTime, anchor: usize, range_m: f64) -> f64 {
+        for (k, f) in self.plan.faults.iter().enumerate() {
+            if let FaultKind::NlosBurst { anchors, bias_m, sigma_m } = &f.kind
+                && f.hits(robot.index, t)
+                && anchors.contains(&anchor)
+                && let Some(rng) = &mut self.rngs[k]
+            {
+                robot.fault_effects[k] += 1;
+                let n: f64 = StandardNormal.sample(rng);
+                return range_m + bias_m + sigma_m * n;
+            }
+        }
+        range_m
+    }
+
+    /// Told filters: whether `anchor` is in an outage for `robot` now (it is not asked).
+    fn told_out(&self, robot: usize, t: SimTime, anchor: usize) -> bool {
+        self.plan.told
+            && self.plan.faults.iter().any(|f| {
+                matches!(&f.kind, FaultKind::AnchorOutage { anchors } if anchors.contains(&anchor)) && f.hits(robot, t)
+            })
+    }
+
+    /// Told filters: the variance a range to `anchor` is fused with now.
+    fn told_variance_m2(&self, robot: usize, t: SimTime, anchor: usize, nu_m2: f64) -> f64 {
+        if !self.plan.told {
+            return nu_m2;
+        }
+        for f in &self.plan.faults {
+            if let FaultKind::NlosBurst { anchors, bias_m, sigma_m } = &f.kind
+                && anchors.contains(&anchor)
+                && f.hits(robot, t)
+            {
+                return nu_m2 + bias_m * bias_m + sigma_m * sigma_m;
+            }
+        }
+        nu_m2
+    }
+}
+
 /// The UWB system of a simulation: radio and every tag.
 pub(crate) struct UwbProcess {
     radio: RadioState,
+    faults: RadioFaults,
     /// Aligned with the robots (`None`: no tag).
     tags: Vec<Option<Box<TagState>>>,
 }
@@ -168,7 +258,7 @@ impl UwbProcess {
             })));
         }
         let radio = RadioState { cfg: rc.clone(), exchange, medium: Medium::default(), anchors, frames: 0 };
-        Ok(Some(Self { radio, tags }))
+        Ok(Some(Self { radio, faults: RadioFaults::build(cfg), tags }))
     }
 
     /// The radio statistics so far.
@@ -214,9 +304,12 @@ impl UwbProcess {
             ctx.emit(robot, done(0, Vec::new()));
             return Ok(());
         }
+        let faults = &self.faults;
         let model = RangeToPoints {
             points: round.ranges.iter().map(|(a, _)| cfg.anchors[*a]).collect(),
-            variances_m2: vec![cfg.errors.variance_m2; round.ranges.len()],
+            variances_m2: (round.ranges.iter())
+                .map(|(a, _)| faults.told_variance_m2(robot, t, *a, cfg.errors.variance_m2))
+                .collect(),
         };
         let z = DVector::from_iterator(round.ranges.len(), round.ranges.iter().map(|(_, d)| *d));
         let before = ctx.fuse(robot, &model, &z, EventMask::RANGING_DONE)?;
@@ -254,8 +347,10 @@ impl Process for UwbProcess {
             }
             // The tag asks the anchors it believes in range (from its own estimate), one at a time.
             let est = ctx.robots[i].estimators[0].pose().position();
-            let targets: Vec<usize> =
-                (0..cfg.anchors.len()).filter(|&a| medium::dist(cfg.anchors[a], est) <= cfg.range_max_m).collect();
+            let faults = &self.faults;
+            let targets: Vec<usize> = (0..cfg.anchors.len())
+                .filter(|&a| medium::dist(cfg.anchors[a], est) <= cfg.range_max_m && !faults.told_out(i, t, a))
+                .collect();
             tag.stats.rounds += 1;
             tag.round = Some(exchange::Round::new(t, targets));
             ctx.emit(i, EventKind::RangingRequested);
