@@ -11,6 +11,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod data;
 pub mod error;
+pub mod faults;
 pub mod mapio;
 pub mod output;
 pub mod plot;

@@ -42,6 +42,8 @@ pub fn sections() -> Vec<Section> {
         RangeErrorModel::REFERENCE,
         EnergyModel::REFERENCE,
         Quick::REFERENCE,
+        crate::faults::FaultSpec::REFERENCE,
+        crate::faults::RegionSpec::REFERENCE,
     ];
     all.extend(StudySpec::reference());
     all.extend([

@@ -50,6 +50,9 @@ pub struct Experiment {
     /// The UWB radio system (anchors come from the world); needed by the `tracking` study.
     #[serde(default)]
     pub radio: Option<RadioSpec>,
+    /// Faults injected into every run (see [`crate::faults`]).
+    #[serde(default)]
+    pub faults: Vec<crate::faults::FaultSpec>,
     /// What to measure (see [`crate::studies`]).
     pub study: StudySpec,
     /// Overrides applied by `--quick` (a run of seconds for CI and smoke tests).
@@ -121,6 +124,13 @@ impl Experiment {
                 "",
                 "no radio",
                 "The UWB radio system (anchors come from the world); needed by the tracking study.",
+            ),
+            Field::with_default(
+                "faults",
+                "[fault, ...]",
+                "",
+                "[]",
+                "Faults injected into every run (anchor outages, NLOS bursts, interference, slip zones, ...); the tracking study applies and reports them.",
             ),
             Field::required("study", "study", "", "What to measure and report."),
             Field::with_default(
@@ -942,6 +952,26 @@ impl Experiment {
         }
         if self.ros_map.is_some() && !matches!(self.world, WorldSource::RosMap(_)) {
             return Err(InputError::field("ros_map", "applies only to `world: RosMap(\"<map>.yaml\")`"));
+        }
+        let names: Vec<&str> = self.robots.iter().map(|r| r.name.as_str()).collect();
+        crate::faults::validate(&self.faults, &names)?;
+        if !self.faults.is_empty() {
+            // Only the tracking study reports what faults did; elsewhere they would act unseen.
+            let crate::studies::StudySpec::Tracking(_) = &self.study else {
+                return Err(InputError::field(
+                    "faults",
+                    format!(
+                        "the {} study does not apply faults (so far only the tracking study does)",
+                        self.study.name()
+                    ),
+                ));
+            };
+            if let Some(k) = self.faults.iter().position(|f| f.is_camera_fault()) {
+                return Err(InputError::field(
+                    format!("faults[{k}]"),
+                    "the tracking study's robots carry no camera: a camera fault would do nothing",
+                ));
+            }
         }
         self.study.validate(self)?;
         if let Some(r) = &self.radio {

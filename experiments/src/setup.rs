@@ -231,6 +231,11 @@ impl Prepared {
             stop_when_drives_finish: false,
             threads: 1,
             radio: None,
+            faults: Arc::new(crate::faults::plan(
+                &experiment.faults,
+                &world,
+                &experiment.robots.iter().map(|r| r.name.as_str()).collect::<Vec<_>>(),
+            )?),
         };
         Ok(Self { experiment, loaded: loaded.clone(), quick, world, recorded, robots, base_config })
     }

@@ -7,6 +7,7 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("uwb_straight.ron", include_str!("../uwb_straight.ron")),
     ("uwb_sensitivity.ron", include_str!("../uwb_sensitivity.ron")),
     ("uwb_warehouse.ron", include_str!("../uwb_warehouse.ron")),
+    ("uwb_faults.ron", include_str!("../uwb_faults.ron")),
     ("uwb_vs_eigen.ron", include_str!("../uwb_vs_eigen.ron")),
     ("uwb_fleet.ron", include_str!("../uwb_fleet.ron")),
     ("uwb_depot.ron", include_str!("../uwb_depot.ron")),

@@ -26,7 +26,7 @@ fn traced() -> Registry {
     // One pass over `Experiment` reaches every type but explores only the first variant of a
     // nested enum; tracing each enum on its own explores all of them. A new enum anywhere in
     // the schema makes `registry()` fail naming it: add it here.
-    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 24] = [
+    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 27] = [
         |t| t.trace_simple_type::<Experiment>().map(drop),
         |t| t.trace_simple_type::<WorldSource>().map(drop),
         |t| t.trace_simple_type::<Body>().map(drop),
@@ -39,6 +39,9 @@ fn traced() -> Registry {
         |t| t.trace_simple_type::<StudySpec>().map(drop),
         |t| t.trace_simple_type::<PolicyTrigger>().map(drop),
         |t| t.trace_simple_type::<Statistic>().map(drop),
+        |t| t.trace_simple_type::<crate::faults::FaultSpec>().map(drop),
+        |t| t.trace_simple_type::<crate::faults::RegionSpec>().map(drop),
+        |t| t.trace_simple_type::<crate::studies::tracking::FaultMode>().map(drop),
         |t| t.trace_simple_type::<PathSet>().map(drop),
         |t| t.trace_simple_type::<PlannerEndpoints>().map(drop),
         |t| t.trace_simple_type::<locus_worlds::rosmap::UnknownCells>().map(drop),
@@ -239,6 +242,8 @@ fn parser(section: &str) -> Option<Parser> {
         "radio.errors" => parse::<RangeErrorModel>,
         "radio.energy" => parse::<EnergyModel>,
         "quick" => parse::<Quick>,
+        "fault" => parse::<crate::faults::FaultSpec>,
+        "fault.region" => parse::<crate::faults::RegionSpec>,
         "study" => parse::<StudySpec>,
         "study.consistency" => parse::<ConsistencyParams>,
         "study.tracking" => parse::<TrackingParams>,

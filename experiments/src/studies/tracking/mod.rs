@@ -15,7 +15,7 @@
 
 pub mod params;
 
-pub use params::{PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
+pub use params::{FaultMode, PolicySpec, PolicyTrigger, Statistic, TrackingParams, VariantSpec};
 
 use super::{Numerics, Report, Study};
 use crate::error::{Error, InputError, Result};
@@ -23,8 +23,8 @@ use crate::output::{Csv, fmt_f64};
 use crate::plot;
 use crate::setup::{Prepared, radio_config_with};
 use locus_engine::{
-    EngineError, EventKind, EventMask, Interests, RadioConfig, RobotConfig, RobotInfo, RobotSample, Sensors, SimConfig,
-    SimEvent, SimTime, Simulation, Sink, TagConfig,
+    EngineError, EventKind, EventMask, FaultPlan, Interests, RadioConfig, RobotConfig, RobotInfo, RobotSample, Sensors,
+    SimConfig, SimEvent, SimTime, Simulation, Sink, TagConfig, Window,
 };
 use locus_robots::TriggerSpec;
 use locus_robots::drives::DriveSpec;
@@ -46,6 +46,8 @@ struct Cell {
     trigger: TriggerSpec,
     robots: Vec<RobotConfig>,
     radio: Arc<RadioConfig>,
+    /// The faults of its variant (none when `Off`), told or not.
+    faults: Arc<FaultPlan>,
 }
 
 /// The study with its cells.
@@ -91,6 +93,16 @@ pub struct RobotRun {
     pub rx_s: f64,
     /// Radio energy, J.
     pub energy_j: f64,
+    /// With faults: per time bin (one log sample wide), `(samples, within lambda)`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bins: Vec<(u32, u32)>,
+    /// With faults: per fault of the experiment, `(samples in its window, within lambda)`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fault_within: Vec<(u64, u64)>,
+    /// With faults: per fault, the time from the end of its window until the error was first
+    /// below lambda again, s (`None`: not within the run, or the window did not end in it).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub recovery_s: Vec<Option<f64>>,
 }
 
 /// One cell of one run.
@@ -106,6 +118,20 @@ pub struct CellRun {
     pub duration_s: f64,
     /// The estimators' numerics.
     pub numerics: Numerics,
+    /// Per fault of the cell (none without): what it did.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<FaultRun>,
+}
+
+/// What one fault did in one cell's run.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultRun {
+    /// Its effects (frames dropped, ranges biased, ... see `locus_engine::FaultKind::effect`).
+    pub effects: u64,
+    /// Robots it had an effect on.
+    pub robots_affected: u64,
+    /// Time it was active in the run, s.
+    pub active_s: f64,
 }
 
 /// The record of one run: one entry per cell.
@@ -120,20 +146,43 @@ struct Collector {
     lambda_m: f64,
     robots: Vec<RobotRun>,
     hist: Vec<u64>,
+    /// With faults: the time bin of [`RobotRun::bins`], ns (0: no fault metrics).
+    bin_ns: u64,
+    /// With faults: every fault window of the experiment, ns.
+    windows: Vec<Window>,
 }
 
 impl Sink for Collector {
     fn begin_run(&mut self, _run: usize, _world: &World, robots: &[RobotInfo]) {
-        self.robots = vec![RobotRun::default(); robots.len()];
+        let n = self.windows.len();
+        let run = RobotRun { fault_within: vec![(0, 0); n], recovery_s: vec![None; n], ..Default::default() };
+        self.robots = vec![run; robots.len()];
         self.hist = vec![0; BINS];
     }
-    fn sample(&mut self, _t: SimTime, s: &RobotSample<'_>) {
+    fn sample(&mut self, t: SimTime, s: &RobotSample<'_>) {
         let e = locus_robots::metrics::position_error_m(&s.estimates[0].pose, &s.true_pose);
         let r = &mut self.robots[s.robot];
         r.samples += 1;
         r.within += u64::from(e < self.lambda_m);
         let bin = if e.is_finite() { ((e / BIN_M) as usize).min(BINS - 1) } else { BINS - 1 };
         self.hist[bin] += 1;
+        if self.bin_ns > 0 {
+            let within = e < self.lambda_m;
+            let k = (t.0 / self.bin_ns) as usize;
+            if r.bins.len() <= k {
+                r.bins.resize(k + 1, (0, 0));
+            }
+            r.bins[k].0 += 1;
+            r.bins[k].1 += u32::from(within);
+            for (f, w) in self.windows.iter().enumerate() {
+                if w.contains(t) {
+                    r.fault_within[f].0 += 1;
+                    r.fault_within[f].1 += u64::from(within);
+                } else if t.0 >= w.to_ns && within && r.recovery_s[f].is_none() {
+                    r.recovery_s[f] = Some((t.0 - w.to_ns) as f64 / 1e9);
+                }
+            }
+        }
     }
     fn interests(&self) -> Interests {
         Interests { planned_paths: false, events: EventMask::RANGING_REQUESTED.union(EventMask::RANGING_DONE) }
@@ -255,6 +304,7 @@ impl Tracking {
             params.variants.clone()
         };
         let mut cells: Vec<Cell> = Vec::new();
+        let base_faults = prepared.sim_config(0, 1).faults;
         for (vi, v) in variants.iter().enumerate() {
             let located = |e: InputError| prepared.loaded.locate(e);
             let robots = Self::variant_robots(prepared, vi, v, params.fleet_spacing_m).map_err(located)?;
@@ -284,10 +334,23 @@ impl Tracking {
                 })
                 .map_err(located)?;
             let radio = Arc::new(radio);
+            let faults = match v.faults.unwrap_or(FaultMode::Untold) {
+                FaultMode::Off => Arc::new(FaultPlan::default()),
+                FaultMode::Untold => base_faults.clone(),
+                FaultMode::Told => Arc::new(FaultPlan { told: true, ..(*base_faults).clone() }),
+            };
             for (pi, p) in params.policies.iter().enumerate() {
                 // Matched policies get their rate below, once their reference has a cell.
                 let trigger = p.trigger.fixed().unwrap_or(TriggerSpec::Periodic { f_hz: 1.0 });
-                cells.push(Cell { variant: vi, policy: pi, trigger, robots: robots.clone(), radio: radio.clone() });
+                let faults = faults.clone();
+                cells.push(Cell {
+                    variant: vi,
+                    policy: pi,
+                    trigger,
+                    robots: robots.clone(),
+                    radio: radio.clone(),
+                    faults,
+                });
             }
         }
         Ok(Self { params: params.clone(), variants, cells, plan: TrackingPlan::default() })
@@ -383,15 +446,24 @@ impl Tracking {
         let runs = self.params.calibration_runs.min(prepared.experiment.runs);
         let mut plan = TrackingPlan { matched_hz: vec![None; self.cells.len()] };
         for c in 0..self.cells.len() {
-            let PolicyTrigger::Matched { policy, statistic } = &self.params.policies[self.cells[c].policy].trigger
+            let PolicyTrigger::Matched { policy, statistic, variant } =
+                &self.params.policies[self.cells[c].policy].trigger
             else {
                 continue;
             };
             let (policy, statistic) = (policy.clone(), *statistic);
+            let vi = match variant {
+                Some(name) => self
+                    .variants
+                    .iter()
+                    .position(|v| &v.name == name)
+                    .ok_or_else(|| Error::Run(format!("matched policy refers to unknown variant {name:?}")))?,
+                None => self.cells[c].variant,
+            };
             let reference = self
                 .cells
                 .iter()
-                .position(|o| o.variant == self.cells[c].variant && self.params.policies[o.policy].name == policy)
+                .position(|o| o.variant == vi && self.params.policies[o.policy].name == policy)
                 .ok_or_else(|| Error::Run(format!("matched policy refers to unknown policy {policy:?}")))?;
             let mut freqs = Vec::new();
             for run in 0..runs {
@@ -429,6 +501,13 @@ impl Tracking {
         }
     }
 
+    /// The time bin of the fault metrics, ns: one log sample (so a bin pooled over runs is
+    /// `Pr[||e|| < lambda]` at that instant), at least a thousandth of the run.
+    fn bin_ns(&self, prepared: &Prepared) -> u64 {
+        let cfg = prepared.sim_config(0, 1);
+        cfg.log_period_ns.max(cfg.duration_ns.div_ceil(1000)).max(1)
+    }
+
     fn cell_name(&self, c: &Cell) -> String {
         let p = &self.params.policies[c.policy].name;
         if self.variants.len() == 1 { p.clone() } else { format!("{}_{p}", self.variants[c.variant].name) }
@@ -450,6 +529,7 @@ impl Tracking {
         // odometry error, and its samples would dilute every rate and error statistic.
         let cfg = SimConfig {
             radio: Some(cell.radio.clone()),
+            faults: cell.faults.clone(),
             stop_when_drives_finish: true,
             ..prepared.sim_config(run, threads)
         };
@@ -479,7 +559,10 @@ impl Tracking {
         extra: Option<(&mut (dyn Sink + 's), usize)>,
     ) -> Result<CellRun> {
         let mut sim = self.simulation(prepared, c, run, threads)?;
-        let mut col = Collector { lambda_m: self.bound(&self.cells[c]).0, robots: Vec::new(), hist: Vec::new() };
+        let windows: Vec<Window> = prepared.sim_config(0, 1).faults.faults.iter().map(|f| f.window).collect();
+        let bin_ns = if windows.is_empty() { 0 } else { self.bin_ns(prepared) };
+        let mut col =
+            Collector { lambda_m: self.bound(&self.cells[c]).0, robots: Vec::new(), hist: Vec::new(), bin_ns, windows };
         let name = self.cell_name(&self.cells[c]);
         let report = match extra {
             Some((sink, offset)) => {
@@ -510,6 +593,13 @@ impl Tracking {
             busy_s: radio.busy_ns as f64 / 1e9,
             duration_s: report.end_time.as_secs_f64(),
             numerics: Numerics::of(&report),
+            faults: (report.faults.iter())
+                .map(|f| FaultRun {
+                    effects: f.effects,
+                    robots_affected: f.robots_affected,
+                    active_s: f.active_ns as f64 / 1e9,
+                })
+                .collect(),
         })
     }
 }
@@ -732,6 +822,11 @@ impl Study for Tracking {
             }));
             pooled.push(p);
         }
+        if !prepared.experiment.faults.is_empty() {
+            for (c, cell_json) in cells_json.iter_mut().enumerate() {
+                cell_json["faults"] = self.fault_metrics(prepared, runs, c);
+            }
+        }
         let fleet = self.fleet_summary(&cells_json);
         let metrics = json!({
             "lambda_m": self.params.lambda_m,
@@ -762,12 +857,169 @@ impl Study for Tracking {
             }
             csv.row(&row);
         }
-        let plots = self.plots(prepared, &pooled)?;
+        let mut plots = self.plots(prepared, &pooled)?;
+        if !prepared.experiment.faults.is_empty() {
+            plots.extend(self.fault_plots(prepared, runs)?);
+        }
         Ok(Report { metrics, runs_csv: csv, plots, files: Vec::new() })
     }
 }
 
+/// `Pr[||e|| < lambda]` per time bin, pooled over runs and robots: `(bin start s, share)`
+/// for the bins with samples.
+fn guarantee_over_time(runs: &[RunRecord], c: usize, bin_s: f64) -> Vec<(f64, f64)> {
+    let mut bins: Vec<(u64, u64)> = Vec::new();
+    for run in runs {
+        for r in &run.cells[c].robots {
+            if bins.len() < r.bins.len() {
+                bins.resize(r.bins.len(), (0, 0));
+            }
+            for (b, (n, w)) in bins.iter_mut().zip(&r.bins) {
+                b.0 += u64::from(*n);
+                b.1 += u64::from(*w);
+            }
+        }
+    }
+    (bins.iter().enumerate())
+        .filter(|(_, b)| b.0 > 0)
+        .map(|(k, b)| (k as f64 * bin_s, b.1 as f64 / b.0 as f64))
+        .collect()
+}
+
 impl Tracking {
+    /// The fault metrics of cell `c` (experiments with faults only): the share of time the
+    /// guarantee held over runs, and per fault its effects, the error inside its window and
+    /// the recovery after it, and the exchanges spent beyond the same policy without faults.
+    fn fault_metrics(&self, prepared: &Prepared, runs: &[RunRecord], c: usize) -> serde_json::Value {
+        let cell = &self.cells[c];
+        let (_, psi) = self.bound(cell);
+        let bin_s = self.bin_ns(prepared) as f64 / 1e9;
+        let over_time = guarantee_over_time(runs, c, bin_s);
+        let held = over_time.iter().filter(|(_, p)| *p >= psi).count() as f64 / over_time.len().max(1) as f64;
+        let plan = prepared.sim_config(0, 1).faults;
+        let nruns = runs.len().max(1) as f64;
+        let per_fault: Vec<serde_json::Value> = (plan.faults.iter().enumerate())
+            .map(|(k, f)| {
+                let (mut effects, mut affected, mut active_s) = (0u64, 0u64, 0.0);
+                let (mut n, mut w) = (0u64, 0u64);
+                let mut recovered = Vec::new();
+                let mut ended = 0usize;
+                for run in runs {
+                    let cr = &run.cells[c];
+                    if let Some(fr) = cr.faults.get(k) {
+                        effects += fr.effects;
+                        affected += fr.robots_affected;
+                        active_s += fr.active_s;
+                    }
+                    for r in &cr.robots {
+                        if let Some((a, b)) = r.fault_within.get(k) {
+                            n += a;
+                            w += b;
+                        }
+                        if (f.window.to_ns as f64 / 1e9) < cr.duration_s {
+                            ended += 1;
+                            if let Some(Some(s)) = r.recovery_s.get(k) {
+                                recovered.push(*s);
+                            }
+                        }
+                    }
+                }
+                recovered.sort_by(f64::total_cmp);
+                let to_s = f.window.to_ns as f64 / 1e9;
+                // The first instant after the window at which Pr[||e|| < lambda] over runs is
+                // back at psi.
+                let guarantee_recovery = over_time.iter().find(|(t, p)| *t >= to_s && *p >= psi).map(|(t, _)| t - to_s);
+                json!({
+                    "fault": k,
+                    "kind": f.kind.name(),
+                    "from_s": f.window.from_ns as f64 / 1e9,
+                    "to_s": if f.window.to_ns == u64::MAX { serde_json::Value::Null } else { json!(to_s) },
+                    "effect": f.kind.effect(),
+                    "effects_per_run": effects as f64 / nruns,
+                    "robots_affected_per_run": affected as f64 / nruns,
+                    "active_s_per_run": active_s / nruns,
+                    "within_lambda_during": if n > 0 { num(w as f64 / n as f64) } else { serde_json::Value::Null },
+                    "recovery_s": {
+                        "robot_runs_ended": ended,
+                        "robot_runs_recovered": recovered.len(),
+                        "mean": num(mean(&recovered)),
+                        "p90": num(quantile(&recovered, 0.9)),
+                        "max": num(recovered.last().copied().unwrap_or(f64::NAN)),
+                    },
+                    "guarantee_recovery_s": guarantee_recovery.map_or(serde_json::Value::Null, num),
+                })
+            })
+            .collect();
+        let exchanges = |c: usize| {
+            let (mut ex, mut rr) = (0u64, 0usize);
+            for run in runs {
+                for r in &run.cells[c].robots {
+                    ex += r.exchanges;
+                    rr += 1;
+                }
+            }
+            ex as f64 / rr.max(1) as f64
+        };
+        let baseline = self
+            .cells
+            .iter()
+            .position(|o| o.policy == cell.policy && self.variants[o.variant].faults == Some(FaultMode::Off));
+        let mode = match self.variants[cell.variant].faults.unwrap_or(FaultMode::Untold) {
+            FaultMode::Off => "off",
+            FaultMode::Untold => "untold",
+            FaultMode::Told => "told",
+        };
+        json!({
+            "mode": mode,
+            "guarantee_held_time_fraction": num(held),
+            "exchanges_per_robot": exchanges(c),
+            "extra_exchanges_per_robot_vs_off": baseline.map_or(serde_json::Value::Null, |b| num(exchanges(c) - exchanges(b))),
+            "per_fault": per_fault,
+        })
+    }
+
+    /// Per variant: `Pr[||e|| < lambda]` over runs against time for every policy, with the
+    /// fault windows marked.
+    fn fault_plots(&self, prepared: &Prepared, runs: &[RunRecord]) -> Result<Vec<(String, String)>> {
+        use plot::{HLine, LinePlot, Series, VLine};
+        let bin_s = self.bin_ns(prepared) as f64 / 1e9;
+        let plan = prepared.sim_config(0, 1).faults;
+        let exp = &prepared.experiment.name;
+        let mut out = Vec::new();
+        for (vi, v) in self.variants.iter().enumerate() {
+            let cells: Vec<usize> = (0..self.cells.len()).filter(|&c| self.cells[c].variant == vi).collect();
+            let suffix = if self.variants.len() == 1 { String::new() } else { format!("_{}", v.name) };
+            let mut vlines = Vec::new();
+            for (k, f) in plan.faults.iter().enumerate() {
+                vlines.push(VLine { x: f.window.from_ns as f64 / 1e9, label: format!("{k} {} from", f.kind.name()) });
+                if f.window.to_ns != u64::MAX {
+                    vlines.push(VLine { x: f.window.to_ns as f64 / 1e9, label: format!("{k} to") });
+                }
+            }
+            let lp = LinePlot {
+                title: format!("{exp}{suffix}: Pr[||e|| < lambda] over runs against time (faults marked)"),
+                x_label: "time [s]".into(),
+                y_label: "share of runs within lambda".into(),
+                series: cells
+                    .iter()
+                    .map(|&c| {
+                        Series::line(
+                            self.params.policies[self.cells[c].policy].name.clone(),
+                            guarantee_over_time(runs, c, bin_s),
+                        )
+                    })
+                    .collect(),
+                vlines,
+                hlines: vec![HLine { y: self.params.psi, label: format!("psi = {}", self.params.psi) }],
+                y_range: Some((0.0, 1.0)),
+                ..Default::default()
+            };
+            let name = format!("guarantee_over_time{suffix}.svg");
+            out.push((name.clone(), plot::render_line(&lp).map_err(|e| Error::Run(format!("plot {name}: {e}")))?));
+        }
+        Ok(out)
+    }
+
     /// For every policy and every series of variants that differ only by fleet size (same
     /// access and TWR scheme), the largest fleet whose every robot met the bound.
     fn fleet_summary(&self, cells: &[serde_json::Value]) -> serde_json::Value {

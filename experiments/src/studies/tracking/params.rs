@@ -129,6 +129,10 @@ pub enum PolicyTrigger {
         policy: String,
         /// Which statistic.
         statistic: Statistic,
+        /// The variant whose cell of `policy` calibrates it (default: its own): e.g. a rate
+        /// matched without faults, run under them.
+        #[serde(default)]
+        variant: Option<String>,
     },
 }
 
@@ -169,6 +173,13 @@ impl PolicyTrigger {
                         "The adaptive (Guarantee or Eigen) policy it is matched to.",
                     ),
                     Field::required("statistic", "Min | Mean | Max", "", "Which statistic of its pseudo-frequencies."),
+                    Field::optional(
+                        "variant",
+                        "string",
+                        "",
+                        "its own",
+                        "The variant whose cell of that policy calibrates the rate (e.g. one without faults).",
+                    ),
                 ],
                 "Periodic at a statistic of another policy's pseudo-frequencies over the calibration runs (Fig. 6.8).",
             ),
@@ -230,6 +241,21 @@ pub struct VariantSpec {
     /// Retry backoff base after an empty round, ms (see `radio.retry_backoff_ms`).
     #[serde(default)]
     pub retry_backoff_ms: Option<f64>,
+    /// Whether the experiment's faults happen and whether the filters are told of them
+    /// (default `Untold`: they happen, the filters do not know).
+    #[serde(default)]
+    pub faults: Option<FaultMode>,
+}
+
+/// How a variant meets the experiment's faults.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FaultMode {
+    /// No fault happens (the baseline).
+    Off,
+    /// The faults happen; the filters do not know.
+    Untold,
+    /// The faults happen and the filters' models know of them (see `locus_engine::faults`).
+    Told,
 }
 
 impl VariantSpec {
@@ -277,6 +303,15 @@ impl VariantSpec {
                 "the radio's",
                 "Retry backoff base after an empty round (see `radio.retry_backoff_ms`).",
             ),
+            Field::optional(
+                "faults",
+                "Off | Untold | Told",
+                "",
+                "Untold",
+                "Whether the experiment's faults happen (Off: they do not) and whether the filters are told: Told skips \
+                 anchors in an outage, widens the range variance of an NLOS burst's anchors by bias^2 + sigma^2 and a \
+                 slip zone's encoder noise (see ARCHITECTURE.md, faults).",
+            ),
         ]),
     };
 }
@@ -302,6 +337,11 @@ impl TrackingParams {
         check_names("study.policies", "policy", p.policies.iter().map(|x| x.name.as_str()))?;
         for (i, pol) in p.policies.iter().enumerate() {
             let f = |s: &str| format!("study.policies[{i}].{s}");
+            if let PolicyTrigger::Matched { variant: Some(variant), .. } = &pol.trigger
+                && !p.variants.iter().any(|v| &v.name == variant)
+            {
+                return Err(InputError::field(f("trigger.variant"), format!("no variant is named {variant:?}")));
+            }
             if let PolicyTrigger::Matched { policy, .. } = &pol.trigger {
                 match p.policies.iter().find(|o| &o.name == policy) {
                     Some(o) if !matches!(o.trigger, PolicyTrigger::Matched { .. } | PolicyTrigger::Periodic { .. }) => {
@@ -349,6 +389,19 @@ impl TrackingParams {
             }
             if let Some(ms) = v.retry_backoff_ms {
                 backoff_ms(&f("retry_backoff_ms"), ms)?;
+            }
+            if v.faults.is_some() && exp.faults.is_empty() {
+                return Err(InputError::field(f("faults"), "the experiment lists no `faults: [...]`"));
+            }
+            if v.fleet_size.is_some() && v.faults != Some(FaultMode::Off) {
+                if let Some(k) = exp.faults.iter().position(crate::faults::FaultSpec::names_robots) {
+                    return Err(InputError::field(
+                        f("fleet_size"),
+                        format!(
+                            "faults[{k}] names robots, and a fleet's robots are copies: leave `robots` out or set `faults: Off`"
+                        ),
+                    ));
+                }
             }
         }
         Ok(())
