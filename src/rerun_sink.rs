@@ -22,7 +22,8 @@
 //! | `plots/<robot>/<label>/guarantee_probability` | Scalars: `Pr[‖e_xy‖ < lambda]` (thesis 6.13), first estimator only, when a radius is set | each sample |
 //! | `plots/<robot>/uwb/ranges_fused` | Scalars (points): ranges a UWB round delivered | per round |
 //! | `plots/<robot>/command/{v_mps,omega_radps}` | Scalars: the commanded speeds | each sample |
-//! | `events` | TextLog: contacts, finishes, ranging requests, rounds that delivered nothing, covariance repairs and skipped estimator steps | per event |
+//! | `world/faults/<k>_<kind>` | LineStrips2D: a slip zone's outline while it is active | at its start, cleared at its end |
+//! | `events` | TextLog: contacts, finishes, ranging requests, rounds that delivered nothing, covariance repairs, skipped estimator steps, faults starting and ending | per event |
 //!
 //! Adding a sensor event (a landmark detection, ...) is one new arm in
 //! [`RerunSink::log_event`]: it gets the robot's [`RobotTrack`] (name, colour, last
@@ -134,6 +135,8 @@ fn overlay_color(layer: &str) -> [u8; 4] {
 }
 const CONTACT_COLOR: [u8; 4] = [230, 40, 40, 255];
 const FINISHED_COLOR: [u8; 4] = [60, 200, 90, 255];
+/// Faults: their markers and a slip zone's outline.
+const FAULT_COLOR: [u8; 4] = [240, 150, 20, 255];
 const REQUEST_COLOR: [u8; 4] = [0, 170, 255, 255];
 /// A link whose range arrived.
 const LINK_OK_COLOR: [u8; 4] = [40, 210, 80, 255];
@@ -613,6 +616,31 @@ impl RerunSink {
                 ),
                 marker: None,
             },
+            EventKind::FaultStarted { fault, kind, region } => {
+                let path = format!("world/faults/{fault}_{kind}");
+                if region.len() >= 3 && region.iter().flatten().all(|v| v.is_finite()) {
+                    // A slip zone: its outline while it is active.
+                    let mut ring: Vec<[f32; 2]> = region.iter().map(|v| to_f32(*v)).collect();
+                    ring.push(ring[0]);
+                    let strip = LineStrips2D::new([ring]).with_radii([WALL_RADIUS_M]).with_colors([FAULT_COLOR]);
+                    rec.log(path, &strip).map_err(err)?;
+                }
+                EventNote {
+                    robot: *robot,
+                    level: TextLogLevel::WARN,
+                    text: format!("fault {fault} ({kind}) starts for {}", name(*robot)),
+                    marker: Some(("fault", FAULT_COLOR)),
+                }
+            }
+            EventKind::FaultEnded { fault, kind } => {
+                rec.log(format!("world/faults/{fault}_{kind}"), &LineStrips2D::clear_fields()).map_err(err)?;
+                EventNote {
+                    robot: *robot,
+                    level: TextLogLevel::INFO,
+                    text: format!("fault {fault} ({kind}) ends for {}", name(*robot)),
+                    marker: None,
+                }
+            }
             // Kinds added by new processes show up here once they have a presentation.
             _ => return Ok(()),
         };

@@ -945,3 +945,85 @@ fn a_fleet_is_plotted_as_a_fleet_and_every_robot_stays_in_the_summary() {
     }
     assert!(std::fs::read_dir(&out).expect("out").all(|e| !e.unwrap().file_name().to_string_lossy().contains(".tmp-")));
 }
+
+/// `experiments/uwb_faults.ron` with `from` replaced by `to` (which must occur once), written
+/// to a temporary directory; `run` and `check` of it must exit 2 with
+/// `bad.ron:LINE:COL: FIELD: ` at `target` (after `prefix`) and `also` on stderr.
+fn assert_fault_rejected(from: &str, to: &str, prefix: &str, target: &str, field: &str, also: &str) {
+    let src = std::fs::read_to_string(root().join("experiments/uwb_faults.ron")).expect("read uwb_faults.ron");
+    assert_eq!(src.matches(from).count(), 1, "uwb_faults.ron must contain {from:?} once");
+    let bad = src.replace(from, to);
+    let dir = tempfile::tempdir().expect("temp dir");
+    std::fs::write(dir.path().join("bad.ron"), &bad).expect("write bad.ron");
+    let (line, col) = locate(&bad, prefix, target);
+    let located = format!("bad.ron:{line}:{col}: {field}: ");
+    assert_bad_input(dir.path(), &["run", "bad.ron"], &[&located, also]);
+    let out = exec(dir.path(), &["check", "bad.ron"]);
+    assert_eq!(out.status.code(), Some(2), "locus check: {}", text(&out.stderr));
+    assert!(text(&out.stderr).contains(&located), "locus check: {}", text(&out.stderr));
+}
+
+#[test]
+fn a_fault_naming_an_unknown_anchor_is_rejected_at_its_anchors() {
+    assert_fault_rejected(
+        r#"anchors: ["a1", "a2", "a4"]"#,
+        r#"anchors: ["a1", "a9", "a4"]"#,
+        "AnchorOutage(anchors: ",
+        "[",
+        "faults[3].anchors",
+        r#"has no anchor "a9""#,
+    );
+}
+
+#[test]
+fn a_fault_window_ending_before_it_starts_is_rejected() {
+    assert_fault_rejected("to_s: 33.0", "to_s: 20.0", "from_s: 27.0, to_s: ", "20.0", "faults[2].to_s", "after from_s");
+}
+
+#[test]
+fn a_loss_probability_outside_0_1_is_rejected() {
+    assert_fault_rejected(
+        "loss_probability: 0.6",
+        "loss_probability: 1.5",
+        "loss_probability: ",
+        "1.5",
+        "faults[1].loss_probability",
+        "[0, 1]",
+    );
+}
+
+#[test]
+fn a_slip_zone_outside_the_world_is_rejected() {
+    assert_fault_rejected(
+        "max: (1.5, 3.0)",
+        "max: (9.5, 3.0)",
+        "SlipZone(region: ",
+        "Rect",
+        "faults[0].region",
+        "outside the world's bounds",
+    );
+}
+
+#[test]
+fn a_collision_stop_of_an_unknown_robot_is_rejected() {
+    assert_fault_rejected(
+        "        AnchorOutage(",
+        "        CollisionStop(robot: \"zz\", at_s: 1.0, duration_s: 1.0),\n        AnchorOutage(",
+        "CollisionStop(robot: ",
+        "\"zz\"",
+        "faults[3].robot",
+        "no robot is named",
+    );
+}
+
+#[test]
+fn faults_in_a_study_that_does_not_apply_them_are_rejected() {
+    let src = std::fs::read_to_string(root().join("experiments/quickstart.ron")).expect("read quickstart.ron");
+    assert!(src.contains("    study: "), "quickstart.ron has a study");
+    let bad = src.replacen("    study: ", "    faults: [RadioInterference(loss_probability: 0.5)],\n    study: ", 1);
+    let dir = tempfile::tempdir().expect("temp dir");
+    std::fs::write(dir.path().join("bad.ron"), &bad).expect("write bad.ron");
+    let (line, col) = locate(&bad, "    faults: ", "[");
+    let located = format!("bad.ron:{line}:{col}: faults: ");
+    assert_bad_input(dir.path(), &["run", "bad.ron"], &[&located, "does not apply faults"]);
+}

@@ -25,7 +25,7 @@ pub enum FaultSpec {
         anchors: Vec<String>,
         /// Start, s (default 0).
         #[serde(default)]
-        from_s: Option<f64>,
+        from_s: f64,
         /// End, s (default: the end of the run).
         #[serde(default)]
         to_s: Option<f64>,
@@ -42,9 +42,9 @@ pub enum FaultSpec {
         /// Standard deviation of extra noise, m (default 0).
         #[serde(default)]
         sigma_m: f64,
-        /// Start, s.
+        /// Start, s (default 0).
         #[serde(default)]
-        from_s: Option<f64>,
+        from_s: f64,
         /// End, s.
         #[serde(default)]
         to_s: Option<f64>,
@@ -56,9 +56,9 @@ pub enum FaultSpec {
     RadioInterference {
         /// In [0, 1].
         loss_probability: f64,
-        /// Start, s.
+        /// Start, s (default 0).
         #[serde(default)]
-        from_s: Option<f64>,
+        from_s: f64,
         /// End, s.
         #[serde(default)]
         to_s: Option<f64>,
@@ -72,9 +72,9 @@ pub enum FaultSpec {
         region: RegionSpec,
         /// Share of the wheels' travel the body does not make, in [0, 0.9].
         slip: f64,
-        /// Start, s.
+        /// Start, s (default 0).
         #[serde(default)]
-        from_s: Option<f64>,
+        from_s: f64,
         /// End, s.
         #[serde(default)]
         to_s: Option<f64>,
@@ -84,9 +84,9 @@ pub enum FaultSpec {
     },
     /// The cameras see nothing.
     CameraBlackout {
-        /// Start, s.
+        /// Start, s (default 0).
         #[serde(default)]
-        from_s: Option<f64>,
+        from_s: f64,
         /// End, s.
         #[serde(default)]
         to_s: Option<f64>,
@@ -98,9 +98,9 @@ pub enum FaultSpec {
     LandmarkOcclusion {
         /// Landmark indices.
         landmarks: Vec<u32>,
-        /// Start, s.
+        /// Start, s (default 0).
         #[serde(default)]
-        from_s: Option<f64>,
+        from_s: f64,
         /// End, s.
         #[serde(default)]
         to_s: Option<f64>,
@@ -251,7 +251,7 @@ impl FaultSpec {
             | FaultSpec::SlipZone { from_s, to_s, robots, .. }
             | FaultSpec::CameraBlackout { from_s, to_s, robots }
             | FaultSpec::LandmarkOcclusion { from_s, to_s, robots, .. } => {
-                Common { from_s: *from_s, to_s: *to_s, robots: robots.as_deref() }
+                Common { from_s: Some(*from_s), to_s: *to_s, robots: robots.as_deref() }
             }
             FaultSpec::CollisionStop { at_s, duration_s, .. } => {
                 Common { from_s: Some(*at_s), to_s: Some(at_s + duration_s), robots: None }

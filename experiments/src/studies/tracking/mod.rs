@@ -466,10 +466,13 @@ impl Tracking {
                 .position(|o| o.variant == vi && self.params.policies[o.policy].name == policy)
                 .ok_or_else(|| Error::Run(format!("matched policy refers to unknown policy {policy:?}")))?;
             let mut freqs = Vec::new();
+            let (mut requests, mut robot_s) = (0usize, 0.0);
             for run in 0..runs {
                 let rec = self.run_cell(prepared, reference, run, 1, None)?;
                 for r in &rec.robots {
                     freqs.extend(pseudo_frequencies(&r.requests_s));
+                    requests += r.requests_s.len();
+                    robot_s += rec.duration_s;
                 }
             }
             if freqs.is_empty() {
@@ -482,6 +485,7 @@ impl Tracking {
                 Statistic::Min => freqs.iter().copied().fold(f64::INFINITY, f64::min),
                 Statistic::Max => freqs.iter().copied().fold(0.0, f64::max),
                 Statistic::Mean => freqs.iter().sum::<f64>() / freqs.len() as f64,
+                Statistic::Rate => requests as f64 / robot_s.max(f64::MIN_POSITIVE),
             };
             plan.matched_hz[c] = Some(f_hz);
         }

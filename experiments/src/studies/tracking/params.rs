@@ -172,7 +172,12 @@ impl PolicyTrigger {
                         "",
                         "The adaptive (Guarantee or Eigen) policy it is matched to.",
                     ),
-                    Field::required("statistic", "Min | Mean | Max", "", "Which statistic of its pseudo-frequencies."),
+                    Field::required(
+                        "statistic",
+                        "Min | Mean | Max | Rate",
+                        "",
+                        "Which statistic of its pseudo-frequencies, or (Rate) its requests per second: equal cost.",
+                    ),
                     Field::optional(
                         "variant",
                         "string",
@@ -208,6 +213,10 @@ pub enum Statistic {
     Mean,
     /// The largest.
     Max,
+    /// Not a statistic of the pseudo-frequencies but the realised rate: requests per robot
+    /// and second (a periodic policy at equal cost; retries after empty rounds make the
+    /// mean pseudo-frequency much larger than it).
+    Rate,
 }
 
 /// A variation of the experiment's setup; unset fields keep the experiment's values.
