@@ -189,7 +189,7 @@ impl FaultPlan {
                     }
                     if let FaultKind::NlosBurst { bias_m, sigma_m, .. } = &f.kind {
                         for (name, v) in [("bias_m", *bias_m), ("sigma_m", *sigma_m)] {
-                            if !(v.is_finite() && v >= 0.0 && v <= 100.0) {
+                            if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
                                 return Err((at(name), format!("must be in [0, 100] m, got {v}")));
                             }
                         }

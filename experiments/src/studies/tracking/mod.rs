@@ -166,9 +166,9 @@ impl Sink for Collector {
         r.within += u64::from(e < self.lambda_m);
         let bin = if e.is_finite() { ((e / BIN_M) as usize).min(BINS - 1) } else { BINS - 1 };
         self.hist[bin] += 1;
-        if self.bin_ns > 0 {
+        if let Some(k) = t.0.checked_div(self.bin_ns) {
             let within = e < self.lambda_m;
-            let k = (t.0 / self.bin_ns) as usize;
+            let k = k as usize;
             if r.bins.len() <= k {
                 r.bins.resize(k + 1, (0, 0));
             }

@@ -402,15 +402,16 @@ impl TrackingParams {
             if v.faults.is_some() && exp.faults.is_empty() {
                 return Err(InputError::field(f("faults"), "the experiment lists no `faults: [...]`"));
             }
-            if v.fleet_size.is_some() && v.faults != Some(FaultMode::Off) {
-                if let Some(k) = exp.faults.iter().position(crate::faults::FaultSpec::names_robots) {
-                    return Err(InputError::field(
-                        f("fleet_size"),
-                        format!(
-                            "faults[{k}] names robots, and a fleet's robots are copies: leave `robots` out or set `faults: Off`"
-                        ),
-                    ));
-                }
+            if v.fleet_size.is_some()
+                && v.faults != Some(FaultMode::Off)
+                && let Some(k) = exp.faults.iter().position(crate::faults::FaultSpec::names_robots)
+            {
+                return Err(InputError::field(
+                    f("fleet_size"),
+                    format!(
+                        "faults[{k}] names robots, and a fleet's robots are copies: leave `robots` out or set `faults: Off`"
+                    ),
+                ));
             }
         }
         Ok(())
