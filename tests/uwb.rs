@@ -261,3 +261,38 @@ fn the_guarantee_bound_decides_as_the_quadrature_on_the_full_shipped_experiments
     let (decisions, settled) = audit_shipped_guarantee_experiments(false);
     assert!(settled * 10 > decisions * 9, "the bound settled only {settled} of {decisions} decisions");
 }
+
+/// uwb_faults --quick: faults act only where they are switched on, each is counted, and a told
+/// filter changes what it models: an anchor in an outage is not asked (so no frame is
+/// dropped), and the widened slip-zone noise makes the guarantee trigger ask more often.
+#[test]
+fn faults_act_where_switched_on_and_a_told_filter_knows() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok("experiments/uwb_faults.ron", tmp.path(), &["--quick"]);
+    let effects = |variant: &str, policy: &str| -> Vec<(String, f64)> {
+        let c = cell(&sm, variant, policy);
+        c["faults"]["per_fault"]
+            .as_array()
+            .expect("per_fault")
+            .iter()
+            .map(|p| (p["kind"].as_str().expect("kind").to_string(), f(p, &["effects_per_run"])))
+            .collect()
+    };
+    for policy in ["guarantee", "periodic_mean", "periodic_max", "periodic_same_rate"] {
+        let off = cell(&sm, "nofault", policy);
+        assert_eq!(off["faults"]["mode"], "off");
+        assert!(
+            effects("nofault", policy).iter().all(|(_, e)| *e == 0.0),
+            "{policy}: {:?}",
+            effects("nofault", policy)
+        );
+        assert_eq!(f(off, &["faults", "extra_exchanges_per_robot_vs_off"]), 0.0);
+        let untold = effects("untold", policy);
+        assert!(untold.iter().all(|(_, e)| *e > 0.0), "untold {policy}: every fault acts: {untold:?}");
+        let told = effects("told", policy);
+        let outage = told.iter().find(|(k, _)| k == "anchor_outage").expect("an outage");
+        assert_eq!(outage.1, 0.0, "told {policy}: anchors in an outage are not asked");
+    }
+    let rate = |variant: &str| f(cell(&sm, variant, "guarantee"), &["trigger_rate_hz"]);
+    assert!(rate("told") > rate("untold"), "told {} Hz, untold {} Hz", rate("told"), rate("untold"));
+}

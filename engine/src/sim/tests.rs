@@ -734,6 +734,19 @@ mod faults {
         assert_eq!(s.report().faults[0].effects, lost as u64);
     }
 
+    /// Told of the outage, the tag does not ask anchor 0 in its window (and loses nothing).
+    #[test]
+    fn a_told_tag_does_not_ask_an_anchor_in_an_outage() {
+        let faults = plan(FaultKind::AnchorOutage { anchors: vec![0] }, 1_000, 3_000);
+        let told = Arc::new(FaultPlan { told: true, ..(*faults).clone() });
+        let mut s = ranging_with(told, 4_000 * MS);
+        let ex = exchanges(&mut s);
+        assert!(ex.iter().all(|e| !(e.1 == 0 && e.0 > 1_010 && e.0 < 3_000)), "anchor 0 asked in the window");
+        assert!(ex.iter().filter(|e| e.1 == 0).count() >= 5, "anchor 0 is asked outside it");
+        assert!(ex.iter().all(|e| e.2.is_some()), "nothing lost");
+        assert_eq!(s.report().faults[0].effects, 0);
+    }
+
     /// An NLOS burst of +1 m (no extra noise) on anchor 2 over [1, 3) s: its ranges there are
     /// the true distance + 1 m within the radio's noise (sigma 0.1 m; NLOS bias of walls at
     /// most 0.3 m + 4 sigma of the extra noise), the others are not biased.

@@ -81,7 +81,8 @@ pub struct RobotRun {
     pub frames_sent: u64,
     /// Frames of its exchanges lost to collisions.
     pub frames_collided: u64,
-    /// Frames of its exchanges lost otherwise (range, half duplex, busy anchor, CSMA failure).
+    /// Frames of its exchanges lost otherwise (range, half duplex, busy anchor, CSMA failure, a
+    /// fault).
     pub frames_lost_other: u64,
     /// Exchanges attempted and ranges obtained.
     pub exchanges: u64,
@@ -582,7 +583,7 @@ impl Tracking {
             if let Some(s) = stats {
                 r.frames_sent = s.frames_sent;
                 r.frames_collided = s.frames_collided;
-                r.frames_lost_other = s.frames_out_of_range + s.anchor_busy + s.access_failures;
+                r.frames_lost_other = s.frames_out_of_range + s.anchor_busy + s.access_failures + s.frames_lost_fault;
                 r.exchanges = s.exchanges;
                 r.ranges = s.ranges;
                 r.tx_s = s.tx_ns as f64 / 1e9;
