@@ -1,17 +1,23 @@
 //! Chunked parallel passes over the robots. Robots sharing a rate are handled by one event;
-//! its per-robot work is split into contiguous chunks on scoped threads once there is enough
-//! of it (this is what makes 10 000 robots run), and failures are reported for the lowest
-//! robot index, so the outcome does not depend on the thread count.
+//! its per-robot work is split into contiguous chunks, run on persistent worker threads once
+//! there is enough of it (this is what makes 10 000 robots run), and failures are reported for
+//! the lowest robot index, so the outcome does not depend on the thread count.
 
-/// Spawning the scoped threads of one dispatch costs 0.1-0.6 ms here (measured), so a thread
-/// must get at least ~2 ms of work: ~0.85 us per robot for an encoder sample with a UKF
-/// predict, ~0.15 us per robot for a controller tick.
-pub(crate) const MIN_ROBOTS_PER_THREAD_ODOMETRY: usize = 2048;
+use std::any::Any;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::{Condvar, Mutex, MutexGuard, OnceLock, TryLockError};
+
+/// A dispatch to the persistent workers costs ~10-50 us here (a condition-variable wake-up
+/// and the reply; spawning scoped threads per dispatch cost 0.1-0.6 ms), so a thread must get
+/// at least ~0.1-0.2 ms of work: ~0.85 us per robot for an encoder sample with a UKF predict,
+/// ~0.15 us per robot for a controller tick.
+pub(crate) const MIN_ROBOTS_PER_THREAD_ODOMETRY: usize = 256;
 /// See [`MIN_ROBOTS_PER_THREAD_ODOMETRY`].
-pub(crate) const MIN_ROBOTS_PER_THREAD_CONTROL: usize = 4096;
+pub(crate) const MIN_ROBOTS_PER_THREAD_CONTROL: usize = 512;
 
-/// Runs `work(chunk, offset)` over `threads` contiguous chunks of `items` (scoped threads)
-/// and returns the failure of the lowest index.
+/// Runs `work(chunk, offset)` over `threads` contiguous chunks of `items` and returns the
+/// failure of the lowest index. The chunks depend only on `threads` and `items.len()`, never on
+/// which thread runs them (see [`run_chunks`]).
 pub(crate) fn for_each_chunk<T: Send, R: Send>(
     items: &mut [T],
     threads: usize,
@@ -23,11 +29,10 @@ pub(crate) fn for_each_chunk<T: Send, R: Send>(
         return work(items, 0);
     }
     let chunk = items.len().div_ceil(threads);
-    let work = &work;
-    std::thread::scope(|s| {
-        let handles: Vec<_> =
-            items.chunks_mut(chunk).enumerate().map(|(c, slice)| s.spawn(move || work(slice, c * chunk))).collect();
-        first_failure(handles)
+    let slots: Vec<Mutex<Option<&mut [T]>>> = items.chunks_mut(chunk).map(|s| Mutex::new(Some(s))).collect();
+    run_chunks(slots.len(), &|c| {
+        let slice = lock(&slots[c]).take().expect("each chunk runs once");
+        work(slice, c * chunk)
     })
 }
 
@@ -46,29 +51,136 @@ pub(crate) fn for_each_chunk_zip<A: Send, B: Send, R: Send>(
         return work(a, b, 0);
     }
     let chunk = a.len().div_ceil(threads);
-    let work = &work;
-    std::thread::scope(|s| {
-        let handles: Vec<_> = a
-            .chunks_mut(chunk)
-            .zip(b.chunks_mut(chunk))
-            .enumerate()
-            .map(|(c, (sa, sb))| s.spawn(move || work(sa, sb, c * chunk)))
-            .collect();
-        first_failure(handles)
+    type Pair<'s, A, B> = Mutex<Option<(&'s mut [A], &'s mut [B])>>;
+    let slots: Vec<Pair<'_, A, B>> =
+        a.chunks_mut(chunk).zip(b.chunks_mut(chunk)).map(|p| Mutex::new(Some(p))).collect();
+    run_chunks(slots.len(), &|c| {
+        let (sa, sb) = lock(&slots[c]).take().expect("each chunk runs once");
+        work(sa, sb, c * chunk)
     })
 }
 
-/// Joins the workers in chunk (= index) order and keeps the first failure.
-fn first_failure<R>(handles: Vec<std::thread::ScopedJoinHandle<'_, Option<R>>>) -> Option<R> {
-    let mut first = None;
-    for h in handles {
-        // A panic in a worker is a bug in the engine; re-raise it on this thread.
-        let r = h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
-        if first.is_none() {
-            first = r;
+/// A lock that a panic elsewhere does not poison for us (the data is a slice or a result).
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Runs `task(c)` for every chunk `c < chunks` and returns the first `Some` in chunk order.
+/// Chunk 0 runs on the calling thread, the others on the process's persistent workers (grown
+/// on demand, never shut down). While another dispatch holds the workers (two simulations
+/// splitting their passes at once), every chunk runs here in turn instead: the same chunks, so
+/// the same outcome. A panic in any chunk is re-raised here once every chunk has finished.
+fn run_chunks<R: Send>(chunks: usize, task: &(dyn Fn(usize) -> Option<R> + Sync)) -> Option<R> {
+    let results: Vec<Mutex<Option<R>>> = (0..chunks).map(|_| Mutex::new(None)).collect();
+    let run = |c: usize| {
+        let r = task(c);
+        *lock(&results[c]) = r;
+    };
+    let pool = POOL.get_or_init(Pool::default);
+    match pool.dispatch.try_lock() {
+        // Poisoned only by a panic re-raised from an earlier dispatch: the pool is fine.
+        Ok(_exclusive) => pool.run(chunks, &run),
+        Err(TryLockError::Poisoned(_exclusive)) => pool.run(chunks, &run),
+        Err(TryLockError::WouldBlock) => (0..chunks).for_each(run),
+    }
+    results.into_iter().find_map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
+}
+
+/// The process's workers.
+static POOL: OnceLock<Pool> = OnceLock::new();
+
+#[derive(Default)]
+struct Pool {
+    /// Held for the whole of a dispatch: one at a time.
+    dispatch: Mutex<()>,
+    state: Mutex<PoolState>,
+    /// Workers wait here for a new generation.
+    start: Condvar,
+    /// The dispatcher waits here for `remaining == 0`.
+    done: Condvar,
+}
+
+#[derive(Default)]
+struct PoolState {
+    workers: usize,
+    generation: u64,
+    /// The current job (`None` between dispatches) and its chunk count.
+    job: Option<Job>,
+    chunks: usize,
+    /// Worker chunks not finished yet.
+    remaining: usize,
+    panic: Option<Box<dyn Any + Send>>,
+}
+
+/// A borrowed job with its lifetime erased: [`Pool::run`] does not return before every
+/// worker finished with it, so it never outlives the borrow.
+#[derive(Clone, Copy)]
+struct Job(&'static (dyn Fn(usize) + Sync));
+
+impl Pool {
+    /// Runs `job(c)` for `c < chunks`: chunk 0 here, chunk `w + 1` on worker `w`.
+    fn run(&'static self, chunks: usize, job: &(dyn Fn(usize) + Sync)) {
+        let needed = chunks - 1;
+        {
+            let mut st = lock(&self.state);
+            while st.workers < needed {
+                let w = st.workers;
+                std::thread::Builder::new()
+                    .name(format!("locus-worker-{w}"))
+                    .spawn(move || self.worker(w))
+                    // Out of threads is an environment failure the run cannot go on without.
+                    .expect("spawning a worker thread");
+                st.workers += 1;
+            }
+            // SAFETY: the borrow outlives every use: this function waits below, panic or not,
+            // until `remaining` is 0, i.e. every worker has returned from `job`, and clears it.
+            let erased: &'static (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(job) };
+            st.job = Some(Job(erased));
+            st.chunks = chunks;
+            st.remaining = needed;
+            st.generation += 1;
+        }
+        self.start.notify_all();
+        let mine = catch_unwind(AssertUnwindSafe(|| job(0)));
+        let mut st = lock(&self.state);
+        while st.remaining > 0 {
+            st = self.done.wait(st).unwrap_or_else(|e| e.into_inner());
+        }
+        st.job = None;
+        let theirs = st.panic.take();
+        drop(st);
+        if let Err(p) = mine {
+            resume_unwind(p);
+        }
+        if let Some(p) = theirs {
+            resume_unwind(p);
         }
     }
-    first
+
+    fn worker(&self, w: usize) {
+        let mut seen = 0;
+        loop {
+            let (job, chunks) = {
+                let mut st = lock(&self.state);
+                while st.generation == seen {
+                    st = self.start.wait(st).unwrap_or_else(|e| e.into_inner());
+                }
+                seen = st.generation;
+                (st.job, st.chunks)
+            };
+            let chunk = w + 1;
+            let (Some(Job(job)), true) = (job, chunk < chunks) else { continue };
+            let outcome = catch_unwind(AssertUnwindSafe(|| job(chunk)));
+            let mut st = lock(&self.state);
+            if let Err(p) = outcome {
+                st.panic.get_or_insert(p);
+            }
+            st.remaining -= 1;
+            if st.remaining == 0 {
+                self.done.notify_one();
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -84,6 +196,43 @@ mod tests {
             });
             assert_eq!(got, Some(3999), "threads {threads}");
         }
+    }
+
+    #[test]
+    fn a_panic_in_a_chunk_reaches_the_caller_and_the_workers_live_on() {
+        let mut items: Vec<usize> = (0..4000).collect();
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            for_each_chunk(&mut items, 4, 1000, |chunk, offset| -> Option<()> {
+                assert!(offset != 2000, "chunk 2 fails");
+                chunk.iter_mut().for_each(|v| *v += 1);
+                None
+            })
+        }));
+        assert!(caught.is_err());
+        // The other chunks ran to the end; the next dispatch runs on the same workers.
+        assert_eq!(items[0], 1);
+        assert_eq!(items[3999], 4000);
+        let got = for_each_chunk(&mut items, 4, 1000, |chunk, offset| chunk.first().map(|v| (*v, offset)));
+        assert_eq!(got, Some((1, 0)));
+    }
+
+    #[test]
+    fn dispatches_from_many_threads_at_once_keep_their_outcome() {
+        // Simulations running side by side: one holds the workers, the others run inline.
+        std::thread::scope(|s| {
+            for t in 0..4 {
+                s.spawn(move || {
+                    for round in 0..50 {
+                        let mut items: Vec<usize> = (0..3000).collect();
+                        let target = (t * 700 + round * 13) % 3000;
+                        let got = for_each_chunk(&mut items, 3, 500, |chunk, offset| {
+                            chunk.iter().position(|v| *v == target).map(|k| offset + k)
+                        });
+                        assert_eq!(got, Some(target));
+                    }
+                });
+            }
+        });
     }
 
     #[test]
