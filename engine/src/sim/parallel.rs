@@ -81,7 +81,18 @@ fn run_chunks<R: Send>(chunks: usize, task: &(dyn Fn(usize) -> Option<R> + Sync)
         // Poisoned only by a panic re-raised from an earlier dispatch: the pool is fine.
         Ok(_exclusive) => pool.run(chunks, &run),
         Err(TryLockError::Poisoned(_exclusive)) => pool.run(chunks, &run),
-        Err(TryLockError::WouldBlock) => (0..chunks).for_each(run),
+        Err(TryLockError::WouldBlock) => {
+            // As on the workers: every chunk runs, then the first panic is re-raised.
+            let mut panic = None;
+            for c in 0..chunks {
+                if let Err(p) = catch_unwind(AssertUnwindSafe(|| run(c))) {
+                    panic.get_or_insert(p);
+                }
+            }
+            if let Some(p) = panic {
+                resume_unwind(p);
+            }
+        }
     }
     results.into_iter().find_map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
 }
@@ -214,6 +225,29 @@ mod tests {
         assert_eq!(items[3999], 4000);
         let got = for_each_chunk(&mut items, 4, 1000, |chunk, offset| chunk.first().map(|v| (*v, offset)));
         assert_eq!(got, Some((1, 0)));
+    }
+
+    #[test]
+    fn with_the_workers_busy_the_chunks_run_inline_with_the_same_outcome() {
+        let pool = POOL.get_or_init(Pool::default);
+        let _busy = lock(&pool.dispatch);
+        let mut items: Vec<usize> = (0..4000).collect();
+        let got = for_each_chunk(&mut items, 4, 1000, |chunk, offset| {
+            chunk.iter_mut().for_each(|v| *v += 1);
+            chunk.iter().position(|v| *v % 1500 == 0).map(|k| offset + k)
+        });
+        assert_eq!(got, Some(1499));
+        assert!(items.iter().enumerate().all(|(i, v)| *v == i + 1));
+        // A panic still lets every chunk finish before it reaches the caller.
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            for_each_chunk(&mut items, 4, 1000, |chunk, offset| -> Option<()> {
+                assert!(offset != 1000, "chunk 1 fails");
+                chunk.iter_mut().for_each(|v| *v += 1);
+                None
+            })
+        }));
+        assert!(caught.is_err());
+        assert_eq!((items[0], items[1000], items[3999]), (2, 1001, 4001));
     }
 
     #[test]
