@@ -11,10 +11,15 @@
 //! odometry model (an exact arc per sample) and the ground truth then agree up to rounding,
 //! and any estimation error comes from the modelled noise, not from integration error.
 
+use crate::sim::parallel::for_each_chunk;
 use locus_worlds::StaticShape;
 use locus_worlds::{Pose, World, wrap_angle};
 use rapier2d_f64::prelude::*;
 use std::sync::Mutex;
+
+/// Robots per thread before the per-robot physics passes (the commanded velocities, the
+/// headings after a step) are split: ~30-60 ns per robot, against ~10-50 us per dispatch.
+const MIN_ROBOTS_PER_THREAD_PHYSICS: usize = 2048;
 
 /// Collision groups: robots collide with everything; static geometry with robots.
 const ROBOT_GROUP: Group = Group::GROUP_1;
@@ -27,6 +32,14 @@ pub struct Physics {
     robot_colliders: Vec<ColliderHandle>,
     dt_s: f64,
     events: ContactCollector,
+    /// Threads for the per-robot passes (1 = none).
+    threads: usize,
+    /// Every robot's rapier heading, `rotation().angle()`, since the last step (or its
+    /// insertion): bodies move only in [`Physics::step`], which refreshes it, so the command
+    /// and the pose read it instead of each taking the arctangent again.
+    angles_rad: Vec<f64>,
+    /// Scratch of [`Physics::command_all`]: each robot's velocity (linear, angular).
+    velocities: Vec<(Vector, f64)>,
 }
 
 /// A contact that started during the last step.
@@ -103,7 +116,22 @@ impl Physics {
                 pw.colliders.insert(b.collision_groups(groups).friction(0.0).user_data(STATIC_TAG).build());
             }
         }
-        Self { world: pw, robots: Vec::new(), robot_colliders: Vec::new(), dt_s, events: ContactCollector::default() }
+        Self {
+            world: pw,
+            robots: Vec::new(),
+            robot_colliders: Vec::new(),
+            dt_s,
+            events: ContactCollector::default(),
+            threads: 1,
+            angles_rad: Vec::new(),
+            velocities: Vec::new(),
+        }
+    }
+
+    /// Splits the per-robot passes over `threads` (the results do not depend on it: every
+    /// robot's values are computed alone, and handed to rapier in index order).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
     }
 
     /// Adds a robot body (a disk of `radius_m` centred on the axle mid-point, so the centre of
@@ -127,6 +155,8 @@ impl Physics {
         let c = self.world.colliders.insert_with_parent(collider, h, &mut self.world.bodies);
         self.robots.push(h);
         self.robot_colliders.push(c);
+        self.angles_rad.push(self.world.bodies[h].rotation().angle());
+        self.velocities.push((Vector::ZERO, 0.0));
         index
     }
 
@@ -137,28 +167,59 @@ impl Physics {
 
     /// The current pose of robot `i` (ground truth).
     pub fn pose(&self, i: usize) -> Pose {
-        let b = &self.world.bodies[self.robots[i]];
-        let t = b.translation();
-        Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(b.rotation().angle()) }
+        let t = self.world.bodies[self.robots[i]].translation();
+        Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(self.angles_rad[i]) }
+    }
+
+    /// The linear velocity that moves a body at rapier heading `theta_rad` along the exact
+    /// unicycle arc of `(v, omega)` in one tick of `dt_s`: along the mid-tick heading, scaled
+    /// by the chord factor `sinc(omega dt / 2)`.
+    fn arc_velocity(theta_rad: f64, v_mps: f64, omega_radps: f64, dt_s: f64) -> Vector {
+        let half = 0.5 * omega_radps * dt_s;
+        // sinc(half): chord length / arc length of the exact unicycle arc.
+        let chord = if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half };
+        let heading = theta_rad + half;
+        let speed = v_mps * chord;
+        Vector::new(speed * heading.cos(), speed * heading.sin())
     }
 
     /// Sets robot `i`'s velocity for the next tick from its command.
     pub fn command(&mut self, i: usize, v_mps: f64, omega_radps: f64) {
-        let dt = self.dt_s;
+        let linvel = Self::arc_velocity(self.angles_rad[i], v_mps, omega_radps, self.dt_s);
         let b = &mut self.world.bodies[self.robots[i]];
-        let theta = b.rotation().angle();
-        let half = 0.5 * omega_radps * dt;
-        // sinc(half): chord length / arc length of the exact unicycle arc.
-        let chord = if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half };
-        let heading = theta + half;
-        let speed = v_mps * chord;
-        b.set_linvel(Vector::new(speed * heading.cos(), speed * heading.sin()), true);
+        b.set_linvel(linvel, true);
         b.set_angvel(omega_radps, true);
+    }
+
+    /// [`Physics::command`] for every robot, `command(i)` giving robot `i`'s `(v, omega)`:
+    /// the velocities computed in parallel, then handed to rapier in index order.
+    pub fn command_all(&mut self, command: impl Fn(usize) -> (f64, f64) + Sync) {
+        let (angles, dt_s) = (&self.angles_rad, self.dt_s);
+        for_each_chunk(&mut self.velocities, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, |chunk, offset| {
+            for (k, out) in chunk.iter_mut().enumerate() {
+                let i = offset + k;
+                let (v_mps, omega_radps) = command(i);
+                *out = (Self::arc_velocity(angles[i], v_mps, omega_radps, dt_s), omega_radps);
+            }
+            None::<()>
+        });
+        for (&h, &(linvel, omega_radps)) in self.robots.iter().zip(&self.velocities) {
+            let b = &mut self.world.bodies[h];
+            b.set_linvel(linvel, true);
+            b.set_angvel(omega_radps, true);
+        }
     }
 
     /// Advances one tick; returns the contacts that started during it.
     pub fn step(&mut self) -> Vec<Contact> {
         self.world.step_with_events(&(), &self.events);
+        let (bodies, robots) = (&self.world.bodies, &self.robots);
+        for_each_chunk(&mut self.angles_rad, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, |chunk, offset| {
+            for (k, angle) in chunk.iter_mut().enumerate() {
+                *angle = bodies[robots[offset + k]].rotation().angle();
+            }
+            None::<()>
+        });
         let mut started = self.events.started.lock().unwrap_or_else(|e| e.into_inner());
         let mut out = Vec::with_capacity(started.len());
         for (a, b) in started.drain(..) {

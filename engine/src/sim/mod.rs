@@ -91,6 +91,7 @@ impl Simulation {
         }
         let dt_s = cfg.physics_tick_ns as f64 / 1e9;
         let mut physics = Physics::new(&world, dt_s);
+        physics.set_threads(cfg.threads);
         let mut cores = Vec::with_capacity(robots.len());
         let mut infos: Vec<RobotInfo> = Vec::with_capacity(robots.len());
         let max_radius_m = robots.iter().map(|r| r.body.radius_m()).fold(0.0, f64::max);
@@ -330,9 +331,8 @@ impl Simulation {
         let t = self.now;
         match ev {
             Ev::Physics => {
-                for (i, r) in self.robots.iter().enumerate() {
-                    self.physics.command(i, r.command.v_mps, r.command.omega_radps);
-                }
+                let robots = &self.robots;
+                self.physics.command_all(|i| (robots[i].command.v_mps, robots[i].command.omega_radps));
                 let contacts = self.physics.step();
                 self.physics_ticks += 1;
                 if !self.physics.poses_into(&mut self.poses) {
