@@ -97,8 +97,17 @@ fn arc_step_with_chord(pose: &Pose, chord_m: f64, gamma_rad: f64) -> Pose {
 /// Jacobians of [`arc_step`]: `I + dG/dp`, and the columns `dG/ds`, `dG/dgamma`.
 fn arc_jacobians(pose: &Pose, s_m: f64, gamma_rad: f64) -> (Matrix3<f64>, [f64; 3], [f64; 3]) {
     let half = 0.5 * gamma_rad;
-    let (sin_phi, cos_phi) = (pose.theta_rad + half).sin_cos();
-    let sc = sinc(half);
+    arc_jacobians_at(s_m, half, (pose.theta_rad + half).sin_cos(), sinc(half))
+}
+
+/// [`arc_jacobians`] from `half = gamma/2`, the sine and cosine of the mid-arc heading
+/// `theta + half` and `sc = sinc(half)` (what [`arc_step`] of the same pose computes too).
+fn arc_jacobians_at(
+    s_m: f64,
+    half: f64,
+    (sin_phi, cos_phi): (f64, f64),
+    sc: f64,
+) -> (Matrix3<f64>, [f64; 3], [f64; 3]) {
     let chord = s_m * sc;
     let mut a = Matrix3::identity();
     a[(0, 2)] = -chord * sin_phi;
@@ -301,7 +310,14 @@ impl Unicycle {
     fn jacobians(&self, pose: &Pose, input: &OdometryInput) -> (Matrix3<f64>, Matrix3x2<f64>) {
         let (l, r) = self.wheel_displacements(input);
         let (s, gamma) = self.arc(l, r);
-        let (a, d_ds, d_dgamma) = arc_jacobians(pose, s, gamma);
+        self.wheel_jacobians(arc_jacobians(pose, s, gamma))
+    }
+
+    /// `(I + dG/dp, dG/d[L, R])` from the arc's Jacobians `(I + dG/dp, dG/ds, dG/dgamma)`.
+    fn wheel_jacobians(
+        &self,
+        (a, d_ds, d_dgamma): (Matrix3<f64>, [f64; 3], [f64; 3]),
+    ) -> (Matrix3<f64>, Matrix3x2<f64>) {
         let inv_b = 1.0 / self.track_width_m;
         let mut b = Matrix3x2::zeros();
         for i in 0..3 {
@@ -651,6 +667,43 @@ impl Body {
         }
     }
 
+    /// [`Body::process_noise`] at the pose of `states[0]` followed by
+    /// [`Body::propagate_many`] of `states`, bit for bit, in one pass: for the unicycle the
+    /// sine and cosine of the first state's mid-arc heading and the chord factor are computed
+    /// once for both (the UKF's first sigma point is its prior mean, where `Q` is evaluated).
+    /// Returns `B E B^T`.
+    pub fn propagate_many_with_noise(&self, states: &mut [Vector3<f64>], input: &OdometryInput) -> Matrix3<f64> {
+        let Some(first) = states.first() else {
+            // Nothing to share; `process_noise` needs a pose, and an empty set has none.
+            return Matrix3::zeros();
+        };
+        let pose = Pose::from_vector(first);
+        match self {
+            Self::Unicycle(u) => {
+                let (l, r) = u.wheel_displacements(input);
+                let (s, gamma) = u.arc(l, r);
+                let half = 0.5 * gamma;
+                let sc = sinc(half);
+                let chord = s * sc;
+                let (sin_phi, cos_phi) = (pose.theta_rad + half).sin_cos();
+                let (_, b) = u.wheel_jacobians(arc_jacobians_at(s, half, (sin_phi, cos_phi), sc));
+                let noise = b * u.input_covariance(input) * b.transpose();
+                // `arc_step_with_chord` of the first state, its sine and cosine reused.
+                states[0] = Pose::new(pose.x_m + chord * cos_phi, pose.y_m + chord * sin_phi, pose.theta_rad + gamma)
+                    .to_vector();
+                for x in &mut states[1..] {
+                    *x = arc_step_with_chord(&Pose::from_vector(x), chord, gamma).to_vector();
+                }
+                noise
+            }
+            Self::FriWalk(_) => {
+                let noise = self.process_noise(&pose, input);
+                self.propagate_many(states, input);
+                noise
+            }
+        }
+    }
+
     /// `(I + dG/dp, dG/du)` at `(pose, input)`, `u` in the body's native input coordinates
     /// (`[L, R]` in metres for the unicycle, `[v, omega]` for the FriWalk).
     pub fn jacobians(&self, pose: &Pose, input: &OdometryInput) -> (Matrix3<f64>, Matrix3x2<f64>) {
@@ -742,6 +795,47 @@ mod tests {
 
     fn pose_close(a: &Pose, b: &Pose, tol: f64) -> bool {
         (a.x_m - b.x_m).abs() < tol && (a.y_m - b.y_m).abs() < tol && wrap_angle(a.theta_rad - b.theta_rad).abs() < tol
+    }
+
+    #[test]
+    fn propagate_many_with_noise_equals_process_noise_then_propagate_many_bitwise() {
+        use rand::RngExt;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let bodies = [Body::Unicycle(unicycle()), Body::FriWalk(FriWalk::default())];
+        for body in &bodies {
+            for _ in 0..500 {
+                let mut states: Vec<Vector3<f64>> = (0..7)
+                    .map(|_| {
+                        Vector3::new(
+                            rng.random::<f64>() * 20.0 - 10.0,
+                            rng.random::<f64>() * 20.0 - 10.0,
+                            rng.random::<f64>() * 8.0 - 4.0,
+                        )
+                    })
+                    .collect();
+                // The UKF's first point: the mean, heading wrapped.
+                states[0][2] = wrap_angle(states[0][2]);
+                // Straight, gentle, sharp and pivoting turns (both sinc branches).
+                let turn = [0.0, 1e-5, 0.01, 0.5, 3.0][rng.random_range(0..5)];
+                let input = match body {
+                    Body::Unicycle(_) => {
+                        let s = rng.random::<f64>() * 0.02 - 0.005;
+                        OdometryInput::Wheels { left_m: s - turn * 0.2, right_m: s + turn * 0.2 }
+                    }
+                    Body::FriWalk(_) => {
+                        OdometryInput::Velocity { v_mps: rng.random::<f64>(), omega_radps: turn, dt_s: 0.01 }
+                    }
+                };
+                let expected_noise = body.process_noise(&Pose::from_vector(&states[0]), &input);
+                let mut expected = states.clone();
+                body.propagate_many(&mut expected, &input);
+                let noise = body.propagate_many_with_noise(&mut states, &input);
+                assert_eq!(noise.map(f64::to_bits), expected_noise.map(f64::to_bits), "{input:?}");
+                for (a, b) in states.iter().zip(&expected) {
+                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{input:?}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -137,11 +137,11 @@ impl Ukf {
 
     pub(super) fn predict(&mut self, body: &Body, input: &OdometryInput) -> Result<(), EstimatorError> {
         check_odometry(input)?;
-        let prior = Pose::from_vector(&self.x);
         let mut sigmas = draw(&self.x, &self.p, self.spread)?;
-        body.propagate_many(&mut sigmas, input);
+        // `Q = B E B^T` at the prior mean, which is the first sigma point (heading wrapped,
+        // as the prior's): evaluated with that point's propagation, sharing its trigonometry.
+        let mut p = body.propagate_many_with_noise(&mut sigmas, input);
         let x = circular_mean(&sigmas, &self.wm);
-        let mut p = body.process_noise(&prior, input);
         // FilterPy sums the outer products first and adds Q last; same order here.
         let mut acc = Matrix3::zeros();
         for (s, &w) in sigmas.iter().zip(&self.wc) {
