@@ -475,14 +475,38 @@ impl Drive {
     /// the law (5.5) on the exactly known `pose`, always in control (no user, no uncertainty);
     /// in a simulation it runs through [`Drive::control`].
     pub fn command(&mut self, t_s: f64, pose: &Pose) -> Command {
+        if let Some(c) = self.open_loop_command(t_s) {
+            return c;
+        }
         let r = self.reference(t_s);
         match self {
+            // Answered above, with these values.
             Self::Straight(_) | Self::Circle(_) | Self::FigureEight(_) => {
                 Command { v_mps: r.v_mps, omega_radps: r.omega_radps }
             }
             Self::Waypoints(d) => track(&r, pose, Some(d.limits.max_speed_mps)),
             Self::Replay(_) => track(&r, pose, None),
             Self::Authority(d) => d.tick(t_s, pose, None, None),
+        }
+    }
+
+    /// The reference speeds of an open-loop drive (straight, circle, figure eight) at `t_s`,
+    /// as [`Drive::reference`] computes them (same expressions), without its pose: the
+    /// command needs only the speeds, and the pose costs a sine and a sine-cosine per robot
+    /// per control tick. `None` for the closed-loop drives.
+    fn open_loop_command(&self, t_s: f64) -> Option<Command> {
+        let t = t_s.max(0.0);
+        match self {
+            Self::Straight(d) => {
+                let end = d.length_m.map_or(f64::INFINITY, |l| l / d.speed_mps);
+                Some(Command { v_mps: if t < end { d.speed_mps } else { 0.0 }, omega_radps: 0.0 })
+            }
+            Self::Circle(d) => Some(Command { v_mps: d.speed_mps, omega_radps: d.omega_radps }),
+            Self::FigureEight(d) => {
+                let (dir, _) = d.lobe(t);
+                Some(Command { v_mps: d.speed_mps, omega_radps: dir * d.speed_mps / d.lobe_radius_m })
+            }
+            Self::Waypoints(_) | Self::Replay(_) | Self::Authority(_) => None,
         }
     }
 

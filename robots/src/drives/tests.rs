@@ -74,6 +74,30 @@ fn circle_closes() {
 }
 
 #[test]
+fn open_loop_commands_are_the_reference_speeds_bit_for_bit() {
+    let start = Pose::new(1.0, -2.0, 0.7);
+    let drives = [
+        Drive::straight(&start, 0.4, Some(3.0)).unwrap(),
+        Drive::straight(&start, 0.4, None).unwrap(),
+        Drive::circle(&start, 0.8, 0.3, true).unwrap(),
+        Drive::circle(&start, 0.8, 0.3, false).unwrap(),
+        Drive::figure_eight(&start, 1.1, 0.5).unwrap(),
+    ];
+    for mut d in drives {
+        for k in -20..4000 {
+            let t = k as f64 * 0.0123;
+            let r = d.reference(t);
+            let c = d.command(t, &start);
+            assert_eq!(
+                (c.v_mps.to_bits(), c.omega_radps.to_bits()),
+                (r.v_mps.to_bits(), r.omega_radps.to_bits()),
+                "{d:?} {t}"
+            );
+        }
+    }
+}
+
+#[test]
 fn figure_eight_alternates_lobes() {
     let start = Pose::new(0.0, 0.0, 0.0);
     let r = 1.5;
