@@ -38,8 +38,10 @@ pub struct Physics {
     /// insertion): bodies move only in [`Physics::step`], which refreshes it, so the command
     /// and the pose read it instead of each taking the arctangent again.
     angles_rad: Vec<f64>,
-    /// Scratch of [`Physics::command_all`]: each robot's velocity (linear, angular).
-    velocities: Vec<(Vector, f64)>,
+    /// Scratch of [`Physics::command_all`]: each robot's velocity (linear, angular) and the
+    /// chord factor of that angular velocity (reused while it stays the same, as a figure
+    /// eight's does for a whole lobe: it costs a sine).
+    velocities: Vec<(Vector, f64, f64)>,
 }
 
 /// A contact that started during the last step.
@@ -156,7 +158,7 @@ impl Physics {
         self.robots.push(h);
         self.robot_colliders.push(c);
         self.angles_rad.push(self.world.bodies[h].rotation().angle());
-        self.velocities.push((Vector::ZERO, 0.0));
+        self.velocities.push((Vector::ZERO, 0.0, Self::chord_factor(0.0, self.dt_s)));
         index
     }
 
@@ -175,9 +177,18 @@ impl Physics {
     /// unicycle arc of `(v, omega)` in one tick of `dt_s`: along the mid-tick heading, scaled
     /// by the chord factor `sinc(omega dt / 2)`.
     fn arc_velocity(theta_rad: f64, v_mps: f64, omega_radps: f64, dt_s: f64) -> Vector {
+        Self::arc_velocity_with(theta_rad, v_mps, omega_radps, dt_s, Self::chord_factor(omega_radps, dt_s))
+    }
+
+    /// `sinc(omega dt / 2)`: chord length / arc length of the exact unicycle arc.
+    fn chord_factor(omega_radps: f64, dt_s: f64) -> f64 {
         let half = 0.5 * omega_radps * dt_s;
-        // sinc(half): chord length / arc length of the exact unicycle arc.
-        let chord = if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half };
+        if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half }
+    }
+
+    /// [`Physics::arc_velocity`] with its chord factor given.
+    fn arc_velocity_with(theta_rad: f64, v_mps: f64, omega_radps: f64, dt_s: f64, chord: f64) -> Vector {
+        let half = 0.5 * omega_radps * dt_s;
         let heading = theta_rad + half;
         let speed = v_mps * chord;
         Vector::new(speed * heading.cos(), speed * heading.sin())
@@ -199,11 +210,17 @@ impl Physics {
             for (k, out) in chunk.iter_mut().enumerate() {
                 let i = offset + k;
                 let (v_mps, omega_radps) = command(i);
-                *out = (Self::arc_velocity(angles[i], v_mps, omega_radps, dt_s), omega_radps);
+                // The same bits in, the same chord factor out.
+                let chord = if omega_radps.to_bits() == out.1.to_bits() {
+                    out.2
+                } else {
+                    Self::chord_factor(omega_radps, dt_s)
+                };
+                *out = (Self::arc_velocity_with(angles[i], v_mps, omega_radps, dt_s, chord), omega_radps, chord);
             }
             None::<()>
         });
-        for (&h, &(linvel, omega_radps)) in self.robots.iter().zip(&self.velocities) {
+        for (&h, &(linvel, omega_radps, _)) in self.robots.iter().zip(&self.velocities) {
             let b = &mut self.world.bodies[h];
             b.set_linvel(linvel, true);
             b.set_angvel(omega_radps, true);
