@@ -307,7 +307,7 @@ fn fleet(n: usize, threads: usize) -> Recorder {
 
 #[test]
 fn thread_counts_do_not_change_a_run_split_into_chunks() {
-    // 8192 robots: 4 chunks of 2048 for the encoder samples and the camera pass, 2 for control.
+    // 4 chunks of MIN_ROBOTS_PER_THREAD_ODOMETRY for the encoder samples and the camera pass, 2 for control.
     let n = 4 * parallel::MIN_ROBOTS_PER_THREAD_ODOMETRY;
     assert!(n / parallel::MIN_ROBOTS_PER_THREAD_CONTROL >= 2, "control is split too");
     let one = fleet(n, 1);
