@@ -107,6 +107,7 @@ impl Simulation {
             .map_err(|(field, message)| EngineError::Config { field, message })?;
         let dt_s = cfg.physics_tick_ns as f64 / 1e9;
         let mut physics = Physics::new(&world, dt_s);
+        physics.set_threads(cfg.threads);
         let mut cores = Vec::with_capacity(robots.len());
         let mut infos: Vec<RobotInfo> = Vec::with_capacity(robots.len());
         let max_radius_m = robots.iter().map(|r| r.body.radius_m()).fold(0.0, f64::max);
@@ -375,19 +376,22 @@ impl Simulation {
         match ev {
             Ev::Physics => {
                 // This tick integrates [t - tick, t): a stop over [from, to) holds the ticks
-                // that start within it.
+                // that start within it. A body stopped as by a collision ignores its command.
                 let tick_start = SimTime(t.0.saturating_sub(self.cfg.physics_tick_ns));
-                for (i, r) in self.robots.iter_mut().enumerate() {
-                    // A body stopped as by a collision ignores its command.
-                    let stop = self.stops[i].iter().find(|&&k| self.cfg.faults.faults[k].window.contains(tick_start));
-                    match stop {
-                        Some(&k) => {
-                            r.fault_effects[k] += 1;
-                            self.physics.command(i, 0.0, 0.0);
-                        }
-                        None => self.physics.command(i, r.command.v_mps, r.command.omega_radps),
+                let faults = &self.cfg.faults.faults;
+                let stop_of = |stops: &[usize]| stops.iter().copied().find(|&k| faults[k].window.contains(tick_start));
+                // Counted first (without faults every robot's list is empty), then the commands
+                // computed in parallel, read-only.
+                for (r, stops) in self.robots.iter_mut().zip(&self.stops) {
+                    if let Some(k) = stop_of(stops) {
+                        r.fault_effects[k] += 1;
                     }
                 }
+                let (robots, stops) = (&self.robots, &self.stops);
+                self.physics.command_all(|i| match stop_of(&stops[i]) {
+                    Some(_) => (0.0, 0.0),
+                    None => (robots[i].command.v_mps, robots[i].command.omega_radps),
+                });
                 let contacts = self.physics.step();
                 self.physics_ticks += 1;
                 if !self.physics.poses_into(&mut self.poses) {
