@@ -58,7 +58,7 @@ impl TrackingParams {
                 "[study.tracking.variant, ...]",
                 "",
                 "[]",
-                "Variations of the setup, each run with every policy (none: one variant, `base`).",
+                "Variations of the setup, each run with every policy (none: one variant, `base`). The first variant's cells are the ones a recording (`--rrd`, `--rerun`) and `--trace` show.",
             ),
             Field::with_default(
                 "calibration_runs",
