@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 use locus_experiments::batch::{self, BatchOptions, Resume, Shard};
 use locus_experiments::schema::{LoadedExperiment, Overrides};
 use locus_experiments::setup::Prepared;
-use locus_experiments::{Error, InputError, mapio, reference, shipped};
+use locus_experiments::{Error, InputError, checkpoint, mapio, reference, shipped};
 use locus_worlds::rosmap::{RosMapOptions, UnknownCells};
 use std::io::IsTerminal as _;
 use std::path::{Path, PathBuf};
@@ -221,16 +221,7 @@ fn build_id() -> String {
     match bytes {
         Ok(b) => {
             // FNV-1a over 8-byte words: a 20 MB executable hashes in a few milliseconds.
-            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-            let mut words = b.chunks_exact(8);
-            for w in &mut words {
-                h ^= u64::from_le_bytes(w.try_into().unwrap_or([0; 8]));
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
-            for &x in words.remainder() {
-                h ^= u64::from(x);
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
+            let h = checkpoint::fnv1a64_words(checkpoint::FNV_START, &b);
             format!("{version}-{h:016x}-{}", b.len())
         }
         // Unreadable: a build id no other process has, so no checkpoint is ever mixed in.

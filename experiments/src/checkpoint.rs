@@ -30,7 +30,7 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.locus";
 const FORMAT: &str = "locus-checkpoint-1";
 
 /// FNV-1a 64 of `bytes`, continuing from `h`: stable across platforms and Rust versions.
-pub(crate) fn fnv1a64(mut h: u64, bytes: &[u8]) -> u64 {
+pub fn fnv1a64(mut h: u64, bytes: &[u8]) -> u64 {
     for &b in bytes {
         h ^= u64::from(b);
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
@@ -39,12 +39,12 @@ pub(crate) fn fnv1a64(mut h: u64, bytes: &[u8]) -> u64 {
 }
 
 /// The FNV-1a 64 offset basis.
-pub(crate) const FNV_START: u64 = 0xcbf2_9ce4_8422_2325;
+pub const FNV_START: u64 = 0xcbf2_9ce4_8422_2325;
 
 /// FNV-1a 64 over 8-byte little-endian words (the tail bytewise), continuing from `h`: the
 /// checksum of a checkpoint line. Eight times fewer multiplications than [`fnv1a64`] on records
 /// of tens of kilobytes; any change of one word, a cut or a zeroed block changes it.
-pub(crate) fn fnv1a64_words(mut h: u64, bytes: &[u8]) -> u64 {
+pub fn fnv1a64_words(mut h: u64, bytes: &[u8]) -> u64 {
     let mut words = bytes.chunks_exact(8);
     for w in &mut words {
         let mut b = [0u8; 8];

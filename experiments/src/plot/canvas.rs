@@ -646,7 +646,7 @@ pub(crate) fn render(c: &Canvas) -> Rendered {
 /// 64-bit FNV-1a, used to derive a clip-path id from the figure content: stable across
 /// runs and platforms, and distinct between figures inlined into one HTML page.
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3))
+    crate::checkpoint::fnv1a64(crate::checkpoint::FNV_START, bytes)
 }
 
 fn draw_marker(svg: &mut SvgWriter, p: (f64, f64), m: Marker, color: Color, r: f64) {
