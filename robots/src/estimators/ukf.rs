@@ -221,6 +221,18 @@ impl Ukf {
         x[2] = wrap_angle(x[2]);
         let ksk = &k * &s * k.transpose();
         let p = symmetrise(&(self.p - Matrix3::from_iterator(ksk.iter().copied())));
+        self.commit_update(x, p, nis, repairs)
+    }
+
+    /// The end of both update paths: the posterior checked finite, its covariance admitted
+    /// (repaired and counted if it must be), and the state replaced.
+    fn commit_update(
+        &mut self,
+        x: Vector3<f64>,
+        p: Matrix3<f64>,
+        nis: f64,
+        mut repairs: Repairs,
+    ) -> Result<UpdateOutcome, EstimatorError> {
         if !x.iter().all(|v| v.is_finite()) || !nis.is_finite() {
             return Err(EstimatorError::NonFinite { stage: "update", filter: "ukf" });
         }
@@ -316,14 +328,7 @@ impl Ukf {
         let mut x = self.x + Vector3::new(dx[0], dx[1], dx[2]);
         x[2] = wrap_angle(x[2]);
         let p = symmetrise(&(self.p - ksk));
-        if !x.iter().all(|v| v.is_finite()) || !nis.is_finite() {
-            return Err(EstimatorError::NonFinite { stage: "update", filter: "ukf" });
-        }
-        self.p = admit_covariance(p, "update", "ukf", &mut repairs)?;
-        self.x = x;
-        self.repairs = repairs;
-        self.propagated = None;
-        Ok(UpdateOutcome::Fused { nis })
+        self.commit_update(x, p, nis, repairs)
     }
 }
 
