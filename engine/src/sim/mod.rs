@@ -380,18 +380,22 @@ impl Simulation {
                 let tick_start = SimTime(t.0.saturating_sub(self.cfg.physics_tick_ns));
                 let faults = &self.cfg.faults.faults;
                 let stop_of = |stops: &[usize]| stops.iter().copied().find(|&k| faults[k].window.contains(tick_start));
-                // Counted first (without faults every robot's list is empty), then the commands
-                // computed in parallel, read-only.
-                for (r, stops) in self.robots.iter_mut().zip(&self.stops) {
-                    if let Some(k) = stop_of(stops) {
-                        r.fault_effects[k] += 1;
+                if faults.is_empty() {
+                    let robots = &self.robots;
+                    self.physics.command_all(|i| (robots[i].command.v_mps, robots[i].command.omega_radps));
+                } else {
+                    // Counted first, then the commands computed in parallel, read-only.
+                    for (r, stops) in self.robots.iter_mut().zip(&self.stops) {
+                        if let Some(k) = stop_of(stops) {
+                            r.fault_effects[k] += 1;
+                        }
                     }
+                    let (robots, stops) = (&self.robots, &self.stops);
+                    self.physics.command_all(|i| match stop_of(&stops[i]) {
+                        Some(_) => (0.0, 0.0),
+                        None => (robots[i].command.v_mps, robots[i].command.omega_radps),
+                    });
                 }
-                let (robots, stops) = (&self.robots, &self.stops);
-                self.physics.command_all(|i| match stop_of(&stops[i]) {
-                    Some(_) => (0.0, 0.0),
-                    None => (robots[i].command.v_mps, robots[i].command.omega_radps),
-                });
                 let contacts = self.physics.step();
                 self.physics_ticks += 1;
                 if !self.physics.poses_into(&mut self.poses) {
