@@ -29,6 +29,7 @@
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
+use std::sync::OnceLock;
 
 use crate::pathgen::grid::ClearanceGrid;
 use crate::pathgen::profile::{Motion, Piece, walk};
@@ -228,12 +229,18 @@ pub fn planner_paths_between(
             }
         }
     }
-    let mut planner = PathPlanner::new(world, config)?;
-    let mut paths = Vec::with_capacity(count);
-    for k in 0..count {
+    let planner = PathPlanner::new(world, config)?;
+    // Path k depends on (seed, k) alone and the planner's lazily built fields are the same
+    // whoever builds them first, so the paths are planned on a few workers taking the next
+    // index in turn; the results are put back in index order, and a failure is the one of
+    // the lowest index that failed (what a sequential loop would have reported).
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 8).min(count.max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    // Lowest failed index so far: workers skip the indices above it.
+    let failed = std::sync::atomic::AtomicUsize::new(usize::MAX);
+    let plan_one = |k: usize| -> Result<RecordedPath, PathGenError> {
         let mut rng = stream(seed, k as u64);
         let mut last = String::new();
-        let mut found = None;
         for _ in 0..config.max_attempts {
             let (start, goal, rooms) = match endpoints {
                 Endpoints::Rooms => {
@@ -276,23 +283,53 @@ pub fn planner_paths_between(
                 }
             };
             match planner.route(start, goal, rooms).and_then(|r| planner.walk(k as u32, &r, speed_mps, dt_s)) {
-                Ok(path) => {
-                    found = Some(path);
-                    break;
-                }
+                Ok(path) => return Ok(path),
                 Err(reason) => last = reason,
             }
         }
-        match found {
-            Some(p) => paths.push(p),
-            None => {
-                return Err(PathGenError::PlanningFailed {
-                    world: world.name().to_string(),
-                    path_index: k,
-                    attempts: config.max_attempts,
-                    reason: last,
-                });
+        Err(PathGenError::PlanningFailed {
+            world: world.name().to_string(),
+            path_index: k,
+            attempts: config.max_attempts,
+            reason: last,
+        })
+    };
+    let mut slots: Vec<Option<Result<RecordedPath, PathGenError>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if k >= count || k > failed.load(std::sync::atomic::Ordering::Relaxed) {
+                            break;
+                        }
+                        let result = plan_one(k);
+                        if result.is_err() {
+                            failed.fetch_min(k, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        done.push((k, result));
+                    }
+                    done
+                })
+            })
+            .collect();
+        let mut slots: Vec<Option<Result<RecordedPath, PathGenError>>> = (0..count).map(|_| None).collect();
+        for h in handles {
+            for (k, r) in h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)) {
+                slots[k] = Some(r);
             }
+        }
+        slots
+    });
+    let mut paths = Vec::with_capacity(count);
+    for slot in slots.iter_mut() {
+        // Indices are taken in increasing order, so every index below the lowest failure was
+        // planned: the first empty slot comes after the first error.
+        match slot.take() {
+            Some(Ok(p)) => paths.push(p),
+            Some(Err(e)) => return Err(e),
+            None => break,
         }
     }
     Ok(paths)
@@ -312,11 +349,12 @@ pub struct PathPlanner<'w> {
     /// Door points of all rooms, and per room the indices of its doors.
     doors: Vec<[f64; 2]>,
     room_doors: Vec<Vec<usize>>,
-    /// Dijkstra cost-to-door per door, computed on first use.
-    fields: Vec<Option<Vec<u32>>>,
+    /// Dijkstra cost-to-door per door, computed on first use (by whichever thread needs it
+    /// first: the field is the same whoever builds it, and clones share them).
+    fields: std::sync::Arc<[OnceLock<Vec<u32>>]>,
     /// The free cells of the largest region the robot can travel (8-connected moves), in
     /// index order; computed when free-space endpoints are first drawn.
-    travelled: Option<Vec<usize>>,
+    travelled: std::sync::Arc<OnceLock<Vec<usize>>>,
 }
 
 /// Unreachable in a cost field.
@@ -349,7 +387,7 @@ impl<'w> PathPlanner<'w> {
             }
             room_doors.push(ids);
         }
-        let fields = vec![None; doors.len()];
+        let fields = (0..doors.len()).map(|_| OnceLock::new()).collect();
         Ok(PathPlanner {
             world,
             config: config.clone(),
@@ -359,7 +397,7 @@ impl<'w> PathPlanner<'w> {
             doors,
             room_doors,
             fields,
-            travelled: None,
+            travelled: std::sync::Arc::new(OnceLock::new()),
         })
     }
 
@@ -367,7 +405,7 @@ impl<'w> PathPlanner<'w> {
     /// as path `id`. When the two points lie in different rooms that both have door points the
     /// route passes through their doors; otherwise it is the grid's cheapest route.
     pub fn plan_path(
-        &mut self,
+        &self,
         id: u32,
         start: [f64; 2],
         goal: [f64; 2],
@@ -445,15 +483,8 @@ impl<'w> PathPlanner<'w> {
     /// A start and a goal uniform over the largest travelled region (a uniform cell, then a
     /// uniform point of it), each with the endpoint clearance, at least `min_distance_m`
     /// apart; `None` after [`FREE_SPACE_DRAWS`] draws for either.
-    fn draw_free_pair(
-        &mut self,
-        min_distance_m: f64,
-        rng: &mut rand_chacha::ChaCha8Rng,
-    ) -> Option<([f64; 2], [f64; 2])> {
-        if self.travelled.is_none() {
-            self.travelled = Some(self.largest_region());
-        }
-        let cells = self.travelled.as_deref().unwrap_or_default();
+    fn draw_free_pair(&self, min_distance_m: f64, rng: &mut rand_chacha::ChaCha8Rng) -> Option<([f64; 2], [f64; 2])> {
+        let cells = self.travelled.get_or_init(|| self.largest_region());
         if cells.is_empty() {
             return None;
         }
@@ -475,7 +506,7 @@ impl<'w> PathPlanner<'w> {
     }
 
     /// The smoothed route from `start` to `goal` as lines and arcs.
-    fn route(&mut self, start: [f64; 2], goal: [f64; 2], rooms: Option<(usize, usize)>) -> Result<Vec<Piece>, String> {
+    fn route(&self, start: [f64; 2], goal: [f64; 2], rooms: Option<(usize, usize)>) -> Result<Vec<Piece>, String> {
         let cell = |p: [f64; 2], what: &str| {
             self.grid
                 .cell_of(p)
@@ -499,7 +530,7 @@ impl<'w> PathPlanner<'w> {
 
     /// Cells start -> door of the start room -> door of the goal room -> goal, through the
     /// pair of doors with the least total cost.
-    fn door_route(&mut self, cs: usize, cg: usize, da: &[usize], db: &[usize]) -> Result<Vec<usize>, String> {
+    fn door_route(&self, cs: usize, cg: usize, da: &[usize], db: &[usize]) -> Result<Vec<usize>, String> {
         let mut door_cell = Vec::new();
         for &d in da.iter().chain(db) {
             let c = self.grid.cell_of(self.doors[d]).filter(|&i| self.free[i]).ok_or_else(|| {
@@ -509,11 +540,9 @@ impl<'w> PathPlanner<'w> {
                 )
             })?;
             door_cell.push((d, c));
-            if self.fields[d].is_none() {
-                self.fields[d] = Some(self.dijkstra(c));
-            }
+            self.fields[d].get_or_init(|| self.dijkstra(c));
         }
-        let field = |d: usize| self.fields[d].as_deref().unwrap_or_default();
+        let field = |d: usize| self.fields[d].get().map_or(&[][..], Vec::as_slice);
         let cell_of_door = |d: usize| door_cell.iter().find(|(x, _)| *x == d).map(|(_, c)| *c).unwrap_or_default();
         let mut best: Option<(u64, usize, usize)> = None;
         for &a in da {
@@ -814,7 +843,7 @@ mod tests {
     #[test]
     fn route_through_the_door_keeps_clearance() {
         let w = two_rooms();
-        let mut planner = PathPlanner::new(&w, &PlannerConfig::default()).unwrap();
+        let planner = PathPlanner::new(&w, &PlannerConfig::default()).unwrap();
         let p = planner.plan_path(7, [1.0, 0.8], [9.0, 0.8], 1.0, 0.2).unwrap();
         assert_eq!(p.id, 7);
         assert_eq!(p.samples[0].position(), [1.0, 0.8]);
@@ -834,7 +863,7 @@ mod tests {
     #[test]
     fn a_start_in_a_wall_is_reported() {
         let w = two_rooms();
-        let mut planner = PathPlanner::new(&w, &PlannerConfig::default()).unwrap();
+        let planner = PathPlanner::new(&w, &PlannerConfig::default()).unwrap();
         let e = planner.plan_path(0, [5.0, 0.5], [9.0, 3.0], 1.0, 0.2).unwrap_err();
         assert!(e.to_string().contains("start (5.00, 0.50) is too close to a solid"), "{e}");
         let e = planner.plan_path(0, [1.0, 1.0], [9.0, 3.0], 0.0, 0.2).unwrap_err();
@@ -844,7 +873,7 @@ mod tests {
     #[test]
     fn same_room_uses_astar_and_is_straight() {
         let w = two_rooms();
-        let mut planner = PathPlanner::new(&w, &PlannerConfig::default()).unwrap();
+        let planner = PathPlanner::new(&w, &PlannerConfig::default()).unwrap();
         let p = planner.plan_path(0, [1.0, 1.0], [4.0, 3.0], 1.0, 0.2).unwrap();
         // Nothing in between: string pulling leaves the straight segment (13^0.5 = 3.606 m).
         assert!((p.length_m() - 13f64.sqrt()).abs() < 1e-6, "{}", p.length_m());
