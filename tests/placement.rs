@@ -138,14 +138,62 @@ fn corridor_rgbd_reduces_the_landmarks_for_every_n() {
         "{}",
         sm["metrics"]["validation"]
     );
-    // Outputs a user needs: the deployment and the LP file.
-    for file in
-        ["landmarks.csv", "landmarks.ron", "coverage_no_rgbd_n1.lp", "plots/map_rgbd.svg", "plots/landmarks_vs_n.svg"]
-    {
+    // Outputs a user needs: the deployment and, per configuration, the LP file of the
+    // counter it deploys (the default `lp_files: Deployed`), no other.
+    let deployed = |name: &str| {
+        let c =
+            sm["metrics"]["configs"].as_array().expect("configs").iter().find(|c| c["name"] == name).expect("config");
+        c["cover_counter_meeting_detection_confidence"].as_u64().unwrap_or(1)
+    };
+    let (lp_rgbd, lp_no) =
+        (format!("coverage_rgbd_n{}.lp", deployed("rgbd")), format!("coverage_no_rgbd_n{}.lp", deployed("no_rgbd")));
+    for file in ["landmarks.csv", "landmarks.ron", &lp_rgbd, &lp_no, "plots/map_rgbd.svg", "plots/landmarks_vs_n.svg"] {
         assert!(tmp.path().join(file).is_file(), "{file}");
     }
-    let lp = std::fs::read_to_string(tmp.path().join("coverage_no_rgbd_n1.lp")).expect("lp");
+    assert_eq!(lp_files(tmp.path()), vec![lp_no.clone(), lp_rgbd], "only the deployed counters' LP files");
+    let lp = std::fs::read_to_string(tmp.path().join(&lp_no)).expect("lp");
     assert!(lp.starts_with("\\") || lp.contains("Minimize"), "CPLEX LP: {}", &lp[..lp.len().min(200)]);
+    // Its header names the counter and the clause count the summary gives for it.
+    let n = deployed("no_rgbd");
+    let sol = without.iter().find(|s| s["n"].as_u64() == Some(n)).expect("deployed solution");
+    assert!(
+        lp.lines().next().is_some_and(|l| l.contains(&format!("{} clauses, cover counter n = {n}", sol["clauses"]))),
+        "{}",
+        &lp[..lp.len().min(200)]
+    );
+}
+
+/// The `.lp` files in `dir`, sorted.
+fn lp_files(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .expect("read dir")
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|f| f.ends_with(".lp"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// `lp_files: All` writes every configuration's problem for every counter (the same file
+/// for the deployed one as the default writes); `Off` writes none, and nothing else changes.
+#[test]
+fn lp_files_all_and_off() {
+    let base = tempfile::tempdir().expect("temp dir");
+    let sm = run_ok(CORRIDOR, base.path(), &["--quick"]);
+    for (choice, expect) in [("All", 14), ("Off", 0)] {
+        let (_dir, path) = variant_of(CORRIDOR, "cover_counters:", &format!("lp_files: {choice}, cover_counters:"));
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let other = run_ok(&path, tmp.path(), &["--quick"]);
+        assert_eq!(other["metrics"], sm["metrics"], "{choice}: the placement does not depend on the files written");
+        let files = lp_files(tmp.path());
+        assert_eq!(files.len(), expect, "{choice}: {files:?}");
+        for f in lp_files(base.path()) {
+            if choice == "All" {
+                let a = std::fs::read(base.path().join(&f)).expect("default file");
+                assert_eq!(a, std::fs::read(tmp.path().join(&f)).expect("all file"), "{f}");
+            }
+        }
+    }
 }
 
 /// Thesis 4.4.1 / Fig. 4.5: on 800 planner paths greedy lies between m_b and M_b and at or

@@ -26,7 +26,7 @@ fn traced() -> Registry {
     // One pass over `Experiment` reaches every type but explores only the first variant of a
     // nested enum; tracing each enum on its own explores all of them. A new enum anywhere in
     // the schema makes `registry()` fail naming it: add it here.
-    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 27] = [
+    let traces: [fn(&mut Tracer) -> serde_reflection::Result<()>; 28] = [
         |t| t.trace_simple_type::<Experiment>().map(drop),
         |t| t.trace_simple_type::<WorldSource>().map(drop),
         |t| t.trace_simple_type::<Body>().map(drop),
@@ -54,6 +54,7 @@ fn traced() -> Registry {
         |t| t.trace_simple_type::<TrajectorySpec>().map(drop),
         |t| t.trace_simple_type::<locus_sensors::rfid::TagEncoding>().map(drop),
         |t| t.trace_simple_type::<crate::studies::placement::solver::ExactSolver>().map(drop),
+        |t| t.trace_simple_type::<crate::studies::placement::LpFiles>().map(drop),
     ];
     for trace in traces {
         trace(&mut tracer).expect("serde traces the schema");

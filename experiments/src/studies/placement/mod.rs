@@ -21,7 +21,7 @@ pub mod params;
 pub mod solver;
 
 pub use cover::{CoverError, CoverProblem, ExactOutcome, LpSolution, random_deployment, smallest_cover_counter, zeta};
-pub use params::{PathSet, PlacementParams, PlannerEndpoints};
+pub use params::{LpFiles, PathSet, PlacementParams, PlannerEndpoints};
 pub use solver::{ExactSolver, MilpSolver};
 
 use crate::error::{Error, InputError, Result};
@@ -92,8 +92,6 @@ struct Solution {
     zeta: Vec<f64>,
     /// Clauses left after the reduction for this n.
     clauses: usize,
-    /// The reduced problem as a CPLEX LP file.
-    lp_file: String,
 }
 
 /// The study.
@@ -194,6 +192,73 @@ fn generate_paths(
 /// (work is split by path and joined in path order).
 fn prepare_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8)
+}
+
+/// `f(0..count)` on up to `workers` threads taking the next index in turn, the results in
+/// index order (whatever the number of workers).
+fn parallel_in_order<T: Send>(count: usize, workers: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    if workers <= 1 || count <= 1 {
+        return (0..count).map(f).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut done: Vec<(usize, T)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= count {
+                            break done;
+                        }
+                        done.push((i, f(i)));
+                    }
+                })
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+    });
+    done.sort_unstable_by_key(|&(i, _)| i);
+    done.into_iter().map(|(_, t)| t).collect()
+}
+
+/// The problem reduced for each cover counter ([`CoverProblem::reduce_for`]), each distinct
+/// reduction computed once: `reduce_for(n)` drops supersets of clauses of at least `n`
+/// candidates, so two counters between which no clause length lies reduce alike.
+struct ReducedSets {
+    problems: Vec<CoverProblem>,
+    /// Per counter (in the experiment's order), its reduction in `problems`.
+    of_counter: Vec<usize>,
+}
+
+impl ReducedSets {
+    fn new(unreduced: &CoverProblem, counters: &[u32]) -> Self {
+        let mut lengths: Vec<usize> = unreduced.clauses.iter().map(Vec::len).collect();
+        lengths.sort_unstable();
+        // Clauses shorter than n (n = 0 reduces as n = 1): equal counts, equal reductions.
+        let key = |n: u32| lengths.partition_point(|&l| l < n.max(1) as usize);
+        let mut keys: Vec<(usize, u32)> = Vec::new();
+        let mut of_counter = Vec::with_capacity(counters.len());
+        for &n in counters {
+            let k = key(n);
+            let at = keys.iter().position(|&(x, _)| x == k).unwrap_or_else(|| {
+                keys.push((k, n));
+                keys.len() - 1
+            });
+            of_counter.push(at);
+        }
+        let reduce = |i: usize| {
+            let mut p = unreduced.clone();
+            p.reduce_for(keys[i].1);
+            p
+        };
+        let problems = parallel_in_order(keys.len(), prepare_threads(), reduce);
+        Self { problems, of_counter }
+    }
+
+    fn for_counter(&self, i: usize) -> &CoverProblem {
+        &self.problems[self.of_counter[i]]
+    }
 }
 
 /// The FriWalk's encoder period in nanoseconds, rounded to the nearest one like every other
@@ -448,85 +513,27 @@ impl Placement {
         let clause_time_s = t0.elapsed().as_secs_f64();
         let unreduced =
             CoverProblem::new(n_candidates, all).map_err(|e| Error::Run(format!("placement {name}: {e}")))?;
-        let mut problem = unreduced.clone();
-        problem.reduce();
-        let mut solutions = Vec::new();
-        for &n in &params.cover_counters {
-            // A superset of a clause shorter than n is not implied by it: reduce per n.
-            let mut problem = unreduced.clone();
-            problem.reduce_for(n);
-            let t = Instant::now();
-            let raw = problem.greedy(n);
-            // Later picks can make earlier ones redundant (a greedy artefact on the regular
-            // clause structure of corridors): drop those, keeping a cover.
-            let greedy = problem.prune(&raw, n);
-            let greedy_time_s = t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            let solver = params.exact_solver.solver().ok_or_else(|| {
-                Error::Run(format!("placement {name}: this build has no {:?} solver", params.exact_solver))
-            })?;
-            let lp = problem
-                .lp_relaxation_with(n, solver)
-                .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?;
-            let rounding = problem.round(&lp, n);
-            let lp_time_s = t.elapsed().as_secs_f64();
-            // The better heuristic: swaps from the LP rounding's cover (pruned) and, unless
-            // that reaches the LP bound, from the greedy's; the smaller kept (the LP's on a tie).
-            let t = Instant::now();
-            let bound = integral_bound(lp.objective);
-            let moves = params.local_search_moves;
-            let mut local_search = problem.local_search_to(&rounding, n, moves, bound);
-            if local_search.len() > bound {
-                let from_greedy = problem.local_search_to(&greedy, n, moves, bound);
-                if from_greedy.len() < local_search.len() {
-                    local_search = from_greedy;
-                }
-            }
-            let local_search_time_s = t.elapsed().as_secs_f64();
-            let rounded = rounding.len();
-            let t = Instant::now();
-            let mut exact = if local_search.len() <= bound {
-                // The LP bound already proves the local search's cover minimum.
-                ExactOutcome { best: Some(local_search.clone()), lower_bound: bound, optimal: true, nodes: 0 }
-            } else {
-                problem
-                    .exact(n, &local_search, params.exact_node_limit, solver)
-                    .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))?
-            };
-            // The LP relaxation bounds the minimum too (the solver's root bound is the same
-            // up to round-off, but an interrupted solve may report none).
-            exact.lower_bound = exact.lower_bound.max(bound);
-            if let Some(best) = &exact.best {
-                exact.lower_bound = exact.lower_bound.min(best.len());
-                exact.optimal = best.len() == exact.lower_bound;
-            }
-            let exact_time_s = t.elapsed().as_secs_f64();
-            // Landmarks each path passes (seen at least once) with this deployment.
-            let chosen: std::collections::HashSet<u32> = greedy.iter().copied().collect();
-            let zeta_per_path = results
-                .iter()
-                .map(|r| {
-                    let m = r.seen.iter().filter(|c| chosen.contains(c)).count() as u32;
-                    zeta(m, n, params.camera.miss_probability)
-                })
-                .collect();
-            solutions.push(Solution {
-                n,
-                greedy_raw: raw.len(),
-                greedy,
-                local_search,
-                m_b: lp.objective,
-                rounded,
-                exact,
-                greedy_time_s,
-                local_search_time_s,
-                lp_time_s,
-                exact_time_s,
-                zeta: zeta_per_path,
-                clauses: problem.clauses.len(),
-                lp_file: problem.to_cplex_lp(n),
-            });
-        }
+        let solver = params.exact_solver.solver().ok_or_else(|| {
+            Error::Run(format!("placement {name}: this build has no {:?} solver", params.exact_solver))
+        })?;
+        // A superset of a clause shorter than n is not implied by it: each n has its own
+        // reduction, but counters between which no clause length lies share one.
+        let counters = &params.cover_counters;
+        // The problem kept in the plan is reduced for n = 1 (the thesis's reduction).
+        let with_one: Vec<u32> = counters.iter().copied().chain([1]).collect();
+        let reductions = ReducedSets::new(&unreduced, &with_one);
+        let problem = reductions.for_counter(counters.len()).clone();
+        let seen: Vec<&[u32]> = results.iter().map(|r| r.seen.as_slice()).collect();
+        // The counters are independent: solved on the prepare workers, in counter order. With
+        // a single counter its two local searches are what runs side by side instead.
+        let workers = prepare_threads().min(counters.len()).max(1);
+        let solve = |i: usize| -> Result<Solution> {
+            let n = counters[i];
+            Self::solve_counter(reductions.for_counter(i), n, params, solver, &seen, counters.len() == 1)
+                .map_err(|e| Error::Run(format!("placement {name}, n = {n}: {e}")))
+        };
+        // Every counter is solved; the error reported is the first counter's that failed.
+        let solutions = parallel_in_order(counters.len(), workers, solve).into_iter().collect::<Result<Vec<_>>>()?;
         Ok(Config {
             name: name.to_string(),
             rgbd,
@@ -537,6 +544,109 @@ impl Placement {
             solutions,
             clause_time_s,
         })
+    }
+
+    /// Greedy, LP bound and rounding, local search and the exact minimum for cover counter `n`
+    /// on `problem` (reduced for `n`). With `split`, the local search from the greedy cover
+    /// runs beside the LP (it needs nothing of it; whether it is used still depends on the LP
+    /// rounding's search, exactly as when run after it).
+    fn solve_counter(
+        problem: &CoverProblem,
+        n: u32,
+        params: &PlacementParams,
+        solver: &dyn MilpSolver,
+        seen: &[&[u32]],
+        split: bool,
+    ) -> std::result::Result<Solution, CoverError> {
+        let t = Instant::now();
+        let raw = problem.greedy(n);
+        // Later picks can make earlier ones redundant (a greedy artefact on the regular
+        // clause structure of corridors): drop those, keeping a cover.
+        let greedy = problem.prune(&raw, n);
+        let greedy_time_s = t.elapsed().as_secs_f64();
+        let moves = params.local_search_moves;
+        let t = Instant::now();
+        let (lp, from_greedy) = if split {
+            std::thread::scope(|scope| {
+                let lp = scope.spawn(|| problem.lp_relaxation_with(n, solver));
+                // Started with the LP's bound unknown: the search then stops only at a local
+                // optimum or out of moves, which is where it stops anyway unless it reaches the
+                // bound (then both give a cover of the bound's size; see below).
+                let timed = Instant::now();
+                let cover = problem.local_search_to(&greedy, n, moves, 0);
+                let lp = lp.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+                (lp, Some((cover, timed.elapsed().as_secs_f64())))
+            })
+        } else {
+            (problem.lp_relaxation_with(n, solver), None)
+        };
+        let lp = lp?;
+        let rounding = problem.round(&lp, n);
+        let lp_time_s = t.elapsed().as_secs_f64();
+        // The better heuristic: swaps from the LP rounding's cover (pruned) and, unless that
+        // reaches the LP bound, from the greedy's; the smaller kept (the LP's on a tie).
+        let t = Instant::now();
+        let bound = integral_bound(lp.objective);
+        let mut local_search = problem.local_search_to(&rounding, n, moves, bound);
+        if local_search.len() > bound {
+            let from_greedy = match &from_greedy {
+                Some((cover, _)) => cover.clone(),
+                None => problem.local_search_to(&greedy, n, moves, bound),
+            };
+            if from_greedy.len() < local_search.len() {
+                local_search = from_greedy;
+            }
+        }
+        let local_search_time_s = t.elapsed().as_secs_f64() + from_greedy.as_ref().map_or(0.0, |(_, s)| *s);
+        let rounded = rounding.len();
+        let t = Instant::now();
+        let mut exact = if local_search.len() <= bound {
+            // The LP bound already proves the local search's cover minimum.
+            ExactOutcome { best: Some(local_search.clone()), lower_bound: bound, optimal: true, nodes: 0 }
+        } else {
+            problem.exact(n, &local_search, params.exact_node_limit, solver)?
+        };
+        // The LP relaxation bounds the minimum too (the solver's root bound is the same up to
+        // round-off, but an interrupted solve may report none).
+        exact.lower_bound = exact.lower_bound.max(bound);
+        if let Some(best) = &exact.best {
+            exact.lower_bound = exact.lower_bound.min(best.len());
+            exact.optimal = best.len() == exact.lower_bound;
+        }
+        let exact_time_s = t.elapsed().as_secs_f64();
+        // Landmarks each path passes (seen at least once) with this deployment.
+        let chosen: std::collections::HashSet<u32> = greedy.iter().copied().collect();
+        let zeta = seen
+            .iter()
+            .map(|seen| {
+                let m = seen.iter().filter(|c| chosen.contains(c)).count() as u32;
+                zeta(m, n, params.camera.miss_probability)
+            })
+            .collect();
+        Ok(Solution {
+            n,
+            greedy_raw: raw.len(),
+            greedy,
+            local_search,
+            m_b: lp.objective,
+            rounded,
+            exact,
+            greedy_time_s,
+            local_search_time_s,
+            lp_time_s,
+            exact_time_s,
+            zeta,
+            clauses: problem.clauses.len(),
+        })
+    }
+
+    /// The cover counter configuration `c` deploys: the smallest meeting the detection
+    /// confidence, else the first listed.
+    fn deployed_n(&self, c: &Config) -> u32 {
+        self.params
+            .detection_confidence
+            .and_then(|conf| Self::smallest_n(c, conf))
+            .unwrap_or(self.params.cover_counters[0])
     }
 
     /// The smallest listed cover counter whose greedy deployment gives every path
@@ -991,10 +1101,25 @@ impl Study for Placement {
             s
         };
         files.push(("landmarks.ron".to_string(), overlay.into_bytes()));
+        // The LP files, from the clauses the plan keeps (not stored in it: at the thesis's
+        // size each is tens of megabytes in every checkpoint and shard).
+        let mut wanted: Vec<(&Config, u32)> = Vec::new();
         for c in &self.plan.configs {
-            for s in &c.solutions {
-                files.push((format!("coverage_{}_n{}.lp", c.name, s.n), s.lp_file.clone().into_bytes()));
+            match self.params.lp_files {
+                LpFiles::Off => {}
+                LpFiles::All => wanted.extend(c.solutions.iter().map(|s| (c, s.n))),
+                LpFiles::Deployed => wanted.push((c, self.deployed_n(c))),
             }
+        }
+        let texts = parallel_in_order(wanted.len(), prepare_threads(), |i| {
+            let (c, n) = wanted[i];
+            let mut problem = CoverProblem::new(nc, c.per_path.iter().flatten().cloned().collect())
+                .map_err(|e| Error::Run(format!("placement {}: {e}", c.name)))?;
+            problem.reduce_for(n);
+            Ok::<_, Error>((format!("coverage_{}_n{n}.lp", c.name), problem.to_cplex_lp(n).into_bytes()))
+        });
+        for t in texts {
+            files.push(t?);
         }
         Ok(Report { metrics, runs_csv: csv, plots, files })
     }

@@ -57,6 +57,10 @@ pub struct PlacementParams {
     /// (default 200; 0 keeps only the improving moves).
     #[serde(default = "default_local_search_moves")]
     pub local_search_moves: usize,
+    /// Which reduced problems are written as CPLEX LP files (default: the deployed counter's
+    /// of every configuration).
+    #[serde(default)]
+    pub lp_files: LpFiles,
     /// Random-deployment densities (fractions of the candidates) for the baseline of thesis
     /// Fig. 4.5.
     #[serde(default)]
@@ -64,6 +68,21 @@ pub struct PlacementParams {
     /// Random deployments per density (default 50).
     #[serde(default = "default_random_repeats")]
     pub random_repeats: usize,
+}
+
+/// Which cover problems a placement writes as CPLEX LP files (`coverage_<config>_n<n>.lp`),
+/// for checking the optimum with another solver.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LpFiles {
+    /// Per configuration, the problem of the cover counter it deploys: the smallest meeting
+    /// `detection_confidence`, else the first listed.
+    #[default]
+    Deployed,
+    /// Every configuration's problem for every listed cover counter (at the thesis's size
+    /// each is tens of megabytes).
+    All,
+    /// None.
+    Off,
 }
 
 fn default_cover_counters() -> Vec<u32> {
@@ -168,6 +187,13 @@ impl PlacementParams {
                 "",
                 "200",
                 "Sideways swaps of the local search per cover counter (0 to 100000).",
+            ),
+            Field::with_default(
+                "lp_files",
+                "Deployed | All | Off",
+                "",
+                "Deployed",
+                "Which reduced problems are written as CPLEX LP files: each configuration's deployed counter, all, none.",
             ),
             Field::with_default(
                 "random_fractions",

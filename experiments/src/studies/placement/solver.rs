@@ -43,8 +43,9 @@ pub struct MilpResult {
     pub nodes: u64,
 }
 
-/// A MILP solver that runs under a node budget.
-pub trait MilpSolver {
+/// A MILP solver that runs under a node budget (shared by the threads solving several cover
+/// counters at once).
+pub trait MilpSolver: Sync {
     /// Its name as reported (`summary.json`'s `exact_solver`).
     fn name(&self) -> &'static str;
     /// Solves `milp` exploring at most `node_limit` branch-and-bound nodes.
