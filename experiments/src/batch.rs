@@ -441,14 +441,16 @@ fn compute<S: Study>(
     if let Some(p) = progress {
         p(already);
     }
+    let threads_per_run = (opts.threads / todo.len().max(1)).max(1);
     let one = |run: usize, extra: Option<&mut dyn Sink>| -> Result<S::Run> {
         let mut traces = TraceSink::new(trace, tum);
         let mut null = NullSink;
         let extra: &mut dyn Sink = extra.unwrap_or(&mut null);
         let record = {
             let mut tee = locus_engine::Tee::new(vec![&mut traces, extra]);
-            // Runs are the unit of parallelism; within a run the engine stays single-threaded.
-            study.run(prepared, run, 1, &mut tee)?
+            // Runs are the unit of parallelism; a batch of fewer runs than workers lends the
+            // spare ones to each run (a study's record does not depend on its threads).
+            study.run(prepared, run, threads_per_run, &mut tee)?
         };
         traces.write(out_dir, run)?;
         Ok(record)

@@ -771,34 +771,46 @@ impl Study for Placement {
         &self.plan
     }
 
-    fn run(&self, prepared: &Prepared, run: usize, _threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
+    fn run(&self, prepared: &Prepared, run: usize, threads: usize, extra: &mut dyn Sink) -> Result<RunRecord> {
         // What the recording shows besides the simulated walk: the candidates, the
         // deployment and (a sample of) the paths it was placed for.
         extra.overlay(run, "candidates", &self.plan.candidates, &[]);
         extra.overlay(run, "landmarks", self.landmarks.points(), &[]);
         extra.overlay(run, "placement_paths", &[], &self.plan.shown_paths);
-        let mut paths = Vec::with_capacity(self.plan.validation.len());
-        let mut numerics = Numerics::default();
-        for k in 0..self.plan.validation.len() {
+        let frame_ns = match &self.params.body {
+            Body::FriWalk(fw) => odometry_period_ns(fw),
+            Body::Unicycle(_) => 0,
+        };
+        // One held-out path: its tracks (empty when it was skipped) and numerics.
+        let path = |k: usize, extra: Option<&mut dyn Sink>| -> Result<(Vec<Track>, Numerics)> {
             let Some(mut sim) = self.validation_sim(prepared, k, run)? else {
-                paths.push(Vec::new());
-                continue;
-            };
-            let frame_ns = match &self.params.body {
-                Body::FriWalk(fw) => odometry_period_ns(fw),
-                Body::Unicycle(_) => 0,
+                return Ok((Vec::new(), Numerics::default()));
             };
             let mut col = Collector { tracks: vec![Track::default(); 2], frame_ns, last_fix: None };
-            // The recording shows the first held-out path of run 0.
-            let report = if k == 0 {
-                let mut tee = Tee::new(vec![&mut col, extra]);
-                sim.run(run, &mut tee)
-            } else {
-                sim.run(run, &mut col)
+            let report = match extra {
+                Some(extra) => {
+                    let mut tee = Tee::new(vec![&mut col, extra]);
+                    sim.run(run, &mut tee)
+                }
+                None => sim.run(run, &mut col),
             }
             .map_err(|e| Error::Run(format!("run {run}, validation path {}: {e}", self.plan.validation[k].id)))?;
-            numerics = numerics + Numerics::of(&report);
-            paths.push(col.tracks);
+            Ok((col.tracks, Numerics::of(&report)))
+        };
+        let count = self.plan.validation.len();
+        // The recording shows the first held-out path of run 0: it runs here, with the sink;
+        // the others on the run's threads (each path is its own simulation).
+        let mut results = Vec::with_capacity(count);
+        if count > 0 {
+            results.push(path(0, Some(extra)));
+        }
+        results.extend(parallel_in_order(count.saturating_sub(1), threads, |i| path(i + 1, None)));
+        let mut paths = Vec::with_capacity(count);
+        let mut numerics = Numerics::default();
+        for r in results {
+            let (tracks, n) = r?;
+            numerics = numerics + n;
+            paths.push(tracks);
         }
         Ok(RunRecord { paths, numerics })
     }
