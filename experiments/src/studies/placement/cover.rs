@@ -280,7 +280,42 @@ impl<'a> SwapState<'a> {
     }
 }
 
+/// A problem's cleaned clauses with their inverted index, built once for several algorithms
+/// on the same problem ([`CoverProblem::indexed`]): greedy, pruning, rounding and local
+/// search otherwise each rebuild both, a pass over every entry of the coverage matrix.
+pub struct Indexed<'a> {
+    problem: &'a CoverProblem,
+    clauses: Cow<'a, [Vec<u32>]>,
+    index: InvertedIndex,
+}
+
+impl Indexed<'_> {
+    /// [`CoverProblem::greedy`].
+    pub fn greedy(&self, n: u32) -> Vec<u32> {
+        self.problem.greedy_in(self, n)
+    }
+    /// [`CoverProblem::prune`].
+    pub fn prune(&self, chosen: &[u32], n: u32) -> Vec<u32> {
+        self.problem.prune_in(self, chosen, n)
+    }
+    /// [`CoverProblem::round`].
+    pub fn round(&self, lp: &LpSolution, n: u32) -> Vec<u32> {
+        self.problem.round_in(self, lp, n)
+    }
+    /// [`CoverProblem::local_search_to`].
+    pub fn local_search_to(&self, start: &[u32], n: u32, moves: usize, lower_bound: usize) -> Vec<u32> {
+        self.problem.local_search_in(self, start, n, moves, lower_bound)
+    }
+}
+
 impl CoverProblem {
+    /// The cleaned clauses and their index, for running several algorithms on this problem.
+    pub fn indexed(&self) -> Indexed<'_> {
+        let clauses = self.clean();
+        let index = InvertedIndex::new(self.n_candidates, &clauses);
+        Indexed { problem: self, clauses, index }
+    }
+
     /// A problem of `n_candidates` candidates; each clause is sorted and deduplicated.
     ///
     /// # Errors
@@ -420,9 +455,12 @@ impl CoverProblem {
     /// a popped entry whose stored score is current is the true maximum (a stale entry is
     /// re-pushed with its current score).
     pub fn greedy(&self, n: u32) -> Vec<u32> {
-        let clauses = self.clean();
+        self.greedy_in(&self.indexed(), n)
+    }
+
+    fn greedy_in(&self, ix: &Indexed<'_>, n: u32) -> Vec<u32> {
+        let (clauses, index) = (&ix.clauses[..], &ix.index);
         let nc = self.n_candidates;
-        let index = InvertedIndex::new(nc, &clauses);
         let mut need: Vec<u32> = clauses.iter().map(|c| need_of(n, c.len())).collect();
         let mut open = need.iter().filter(|&&x| x > 0).count();
         let mut score = vec![0u32; nc];
@@ -538,12 +576,16 @@ impl CoverProblem {
     /// support in an LP optimum has at least `need` positive entries, so the walk stops before
     /// the zero-valued candidates except for solver round-off.
     pub fn round(&self, lp: &LpSolution, n: u32) -> Vec<u32> {
-        let clauses = self.clean();
+        self.round_in(&self.indexed(), lp, n)
+    }
+
+    fn round_in(&self, ix: &Indexed<'_>, lp: &LpSolution, n: u32) -> Vec<u32> {
+        let clauses = &ix.clauses[..];
         let nc = self.n_candidates;
         let value = |c: u32| lp.values.get(c as usize).copied().filter(|v| !v.is_nan()).unwrap_or(f64::NEG_INFINITY);
         let mut order: Vec<u32> = (0..nc as u32).collect();
         order.sort_by(|&a, &b| value(b).total_cmp(&value(a)).then(a.cmp(&b)));
-        let index = InvertedIndex::new(nc, &clauses);
+        let index = &ix.index;
         let mut need: Vec<u32> = clauses.iter().map(|c| need_of(n, c.len())).collect();
         let mut open = need.iter().filter(|&&x| x > 0).count();
         let mut chosen = Vec::new();
@@ -570,9 +612,12 @@ impl CoverProblem {
     /// Not part of the thesis; the result is a minimal (not minimum) cover if `chosen` was a
     /// cover. Out-of-range and repeated entries of `chosen` are dropped.
     pub fn prune(&self, chosen: &[u32], n: u32) -> Vec<u32> {
-        let clauses = self.clean();
+        self.prune_in(&self.indexed(), chosen, n)
+    }
+
+    fn prune_in(&self, ix: &Indexed<'_>, chosen: &[u32], n: u32) -> Vec<u32> {
+        let (clauses, index) = (&ix.clauses[..], &ix.index);
         let nc = self.n_candidates;
-        let index = InvertedIndex::new(nc, &clauses);
         let mut mask = vec![false; nc];
         let mut kept: Vec<u32> = Vec::with_capacity(chosen.len());
         for &c in chosen {
@@ -678,11 +723,14 @@ impl CoverProblem {
     /// [`CoverProblem::local_search`] that stops as soon as the cover has `lower_bound`
     /// landmarks (a proven bound, e.g. the LP's `ceil(m_b)`: no move can do better).
     pub fn local_search_to(&self, start: &[u32], n: u32, moves: usize, lower_bound: usize) -> Vec<u32> {
-        let clauses = self.clean();
+        self.local_search_in(&self.indexed(), start, n, moves, lower_bound)
+    }
+
+    fn local_search_in(&self, ix: &Indexed<'_>, start: &[u32], n: u32, moves: usize, lower_bound: usize) -> Vec<u32> {
+        let (clauses, index) = (&ix.clauses[..], &ix.index);
         let nc = self.n_candidates;
-        let index = InvertedIndex::new(nc, &clauses);
-        let pruned = self.prune(start, n);
-        let mut state = SwapState::new(&clauses, &index, nc, n, &pruned);
+        let pruned = self.prune_in(ix, start, n);
+        let mut state = SwapState::new(clauses, index, nc, n, &pruned);
         if state.slack.iter().any(|&s| s < 0) {
             // Not a cover: nothing to improve on.
             let mut out = pruned;

@@ -558,11 +558,13 @@ impl Placement {
         seen: &[&[u32]],
         split: bool,
     ) -> std::result::Result<Solution, CoverError> {
+        // One index of the clauses for every algorithm below.
+        let ix = problem.indexed();
         let t = Instant::now();
-        let raw = problem.greedy(n);
+        let raw = ix.greedy(n);
         // Later picks can make earlier ones redundant (a greedy artefact on the regular
         // clause structure of corridors): drop those, keeping a cover.
-        let greedy = problem.prune(&raw, n);
+        let greedy = ix.prune(&raw, n);
         let greedy_time_s = t.elapsed().as_secs_f64();
         let moves = params.local_search_moves;
         let t = Instant::now();
@@ -573,7 +575,7 @@ impl Placement {
                 // optimum or out of moves, which is where it stops anyway unless it reaches the
                 // bound (then both give a cover of the bound's size; see below).
                 let timed = Instant::now();
-                let cover = problem.local_search_to(&greedy, n, moves, 0);
+                let cover = ix.local_search_to(&greedy, n, moves, 0);
                 let lp = lp.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
                 (lp, Some((cover, timed.elapsed().as_secs_f64())))
             })
@@ -581,17 +583,17 @@ impl Placement {
             (problem.lp_relaxation_with(n, solver), None)
         };
         let lp = lp?;
-        let rounding = problem.round(&lp, n);
+        let rounding = ix.round(&lp, n);
         let lp_time_s = t.elapsed().as_secs_f64();
         // The better heuristic: swaps from the LP rounding's cover (pruned) and, unless that
         // reaches the LP bound, from the greedy's; the smaller kept (the LP's on a tie).
         let t = Instant::now();
         let bound = integral_bound(lp.objective);
-        let mut local_search = problem.local_search_to(&rounding, n, moves, bound);
+        let mut local_search = ix.local_search_to(&rounding, n, moves, bound);
         if local_search.len() > bound {
             let from_greedy = match &from_greedy {
                 Some((cover, _)) => cover.clone(),
-                None => problem.local_search_to(&greedy, n, moves, bound),
+                None => ix.local_search_to(&greedy, n, moves, bound),
             };
             if from_greedy.len() < local_search.len() {
                 local_search = from_greedy;
