@@ -61,7 +61,10 @@ fn integral_bound(m_b: f64) -> usize {
 struct Config {
     name: String,
     rgbd: bool,
-    problem: CoverProblem,
+    /// Clauses left by the thesis's reduction (n = 1) and the candidates they name (the
+    /// counts only: the problem itself is rebuilt from `per_path` where needed).
+    clauses_after_reduction: usize,
+    candidates_seen: usize,
     /// Clause index ranges per path (before the global reduction), for the random baseline.
     per_path: Vec<Vec<Vec<u32>>>,
     empty_windows: usize,
@@ -522,7 +525,8 @@ impl Placement {
         // The problem kept in the plan is reduced for n = 1 (the thesis's reduction).
         let with_one: Vec<u32> = counters.iter().copied().chain([1]).collect();
         let reductions = ReducedSets::new(&unreduced, &with_one);
-        let problem = reductions.for_counter(counters.len()).clone();
+        let reduced_one = reductions.for_counter(counters.len());
+        let (clauses_after_reduction, candidates_seen) = (reduced_one.clauses.len(), reduced_one.used_candidates());
         let seen: Vec<&[u32]> = results.iter().map(|r| r.seen.as_slice()).collect();
         // The counters are independent: solved on the prepare workers, in counter order. With
         // a single counter its two local searches are what runs side by side instead.
@@ -537,7 +541,8 @@ impl Placement {
         Ok(Config {
             name: name.to_string(),
             rgbd,
-            problem,
+            clauses_after_reduction,
+            candidates_seen,
             per_path,
             empty_windows,
             clauses_generated,
@@ -827,7 +832,7 @@ impl Study for Placement {
         let solver_name = self.params.exact_solver.solver().map_or("unavailable", |s| s.name());
         let mut configs_json = Vec::new();
         for c in &self.plan.configs {
-            let used = c.problem.used_candidates();
+            let used = c.candidates_seen;
             let sols: Vec<serde_json::Value> = c
                 .solutions
                 .iter()
@@ -862,7 +867,7 @@ impl Study for Placement {
                 "name": c.name,
                 "rgbd": c.rgbd,
                 "clauses_generated": c.clauses_generated,
-                "clauses_after_reduction": c.problem.clauses.len(),
+                "clauses_after_reduction": c.clauses_after_reduction,
                 "windows_without_candidates": c.empty_windows,
                 "candidates_seen": used,
                 "cover_counter_meeting_detection_confidence": self.params.detection_confidence.and_then(|conf| Self::smallest_n(c, conf)),
