@@ -9,11 +9,13 @@
 //! - **visible**: the segment origin-target keeps a distance `d` from every solid. Moving the
 //!   origin by `delta` moves every point of the segment by at most `delta` (the point at the
 //!   same parameter), so for `delta < d` the new segment still touches no solid;
-//! - **hidden**: a point `q` of the segment lies `r` deep inside a convex solid piece (the
-//!   middle of its chord). The new segment has a point within `delta` of `q`, at least
-//!   `r - delta` deep, and from there it must leave the piece before reaching the target
-//!   (which is not inside it): its chord is at least `r - delta`, more than the world's
-//!   boundary tolerance while `delta < r`.
+//! - **hidden**: a point `q = o + t (p - o)` of the segment from the origin `o` to the target
+//!   `p` lies `r` deep inside a convex solid piece (the middle of its chord). The new segment's
+//!   point at the same parameter is `q + (1 - t) delta`-close to `q` (the target does not
+//!   move), at least `r - (1 - t) delta` deep, and from there it must leave the piece before
+//!   reaching the target (which is not inside it): its chord is at least that depth, more
+//!   than the world's boundary tolerance while `delta < r / (1 - t)`. A wall near the target
+//!   thus keeps a hidden answer for several times its half thickness.
 //!
 //! Margins are computed here from [`World::static_shapes`] and shrunk by [`SAFETY_M`], far
 //! above the round-off of either computation; the answer itself always comes from
@@ -86,7 +88,9 @@ fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
     a[0] * b[1] - a[1] * b[0]
 }
 fn norm(a: [f64; 2]) -> f64 {
-    a[0].hypot(a[1])
+    // `sqrt` of the sum instead of `hypot`: within an ulp of it (no overflow at map scales),
+    // several times cheaper, and every margin carries [`SAFETY_M`] of slack.
+    dot(a, a).sqrt()
 }
 
 /// Distance from `p` to the segment a-b.
@@ -164,7 +168,10 @@ impl<'w> SightCache<'w> {
         let Some(entry) = self.entries.get(target as usize).copied() else {
             return self.world.line_of_sight(origin, target_point);
         };
-        if entry.margin_m > 0.0 && norm(sub(origin, entry.origin)) < entry.margin_m {
+        // Squared distance against the squared margin: no square root per call; the margin
+        // (shrunk by [`SAFETY_M`]) absorbs the ulps either side.
+        let moved = sub(origin, entry.origin);
+        if entry.margin_m > 0.0 && dot(moved, moved) < entry.margin_m * entry.margin_m {
             self.hits += 1;
             return entry.visible;
         }
@@ -220,8 +227,9 @@ impl<'w> SightCache<'w> {
         margin
     }
 
-    /// The deepest chord middle of the segment a-b inside a convex piece that does not hold
-    /// `b` (0 when none is found: then nothing is cached).
+    /// The largest origin motion that a chord middle of the segment a-b inside a convex piece
+    /// not holding `b` certifies (its depth over its parameter's distance from `b`, see the
+    /// module doc; 0 when none is found: then nothing is cached).
     fn hidden_margin(&self, a: [f64; 2], b: [f64; 2]) -> f64 {
         let mut best = 0.0f64;
         let d = sub(b, a);
@@ -285,7 +293,15 @@ impl<'w> SightCache<'w> {
                 continue;
             }
             let tm = 0.5 * (t0 + t1);
-            best = best.max(depth([a[0] + tm * d[0], a[1] + tm * d[1]]));
+            // The point at parameter `tm` from the origin moves by `(1 - tm) delta` when the
+            // origin moves by `delta` (the target stays): its depth lasts `1 / (1 - tm)` times
+            // longer. [`SAFETY_M`] comes off the depth before the division, so that the
+            // rounding of the quotient stays inside the slack.
+            let from_target = 1.0 - tm;
+            let r = depth([a[0] + tm * d[0], a[1] + tm * d[1]]) - SAFETY_M;
+            if r > 0.0 && from_target > 0.0 {
+                best = best.max(r / from_target);
+            }
         }
         best
     }
@@ -322,11 +338,14 @@ mod tests {
             let mut p = draw(&mut rng);
             let mut heading: f64 = 0.0;
             let (mut agree, mut total) = (0usize, 0usize);
-            for _ in 0..20_000 {
+            for step in 0..20_000 {
                 heading += rng.random_range(-0.05..0.05);
+                // Mostly 1 cm steps, every fourth one up to 10 cm: margins are crossed by
+                // small and large moves alike.
+                let len = if step % 4 == 3 { rng.random_range(0.0..0.1) } else { 0.01 };
                 p = [
-                    (p[0] + 0.01 * heading.cos()).clamp(b.min[0], b.max[0]),
-                    (p[1] + 0.01 * heading.sin()).clamp(b.min[1], b.max[1]),
+                    (p[0] + len * heading.cos()).clamp(b.min[0], b.max[0]),
+                    (p[1] + len * heading.sin()).clamp(b.min[1], b.max[1]),
                 ];
                 for (i, &t) in targets.iter().enumerate() {
                     total += 1;
