@@ -189,13 +189,14 @@ impl Prefix {
         Start { t, g: cn - w * nth - self.c[s] + self.qu[s], alpha: nth - self.q[s] }
     }
 
-    /// `u_p` of the position block of `P(s -> k)` for the start terms `st` of `s`.
-    fn up(&self, st: &Start, k: usize) -> f64 {
+    /// `u_p^2` of the position block of `P(s -> k)` for the start terms `st` of `s`, as
+    /// [`lam_sym`] computes it.
+    fn up2(&self, st: &Start, k: usize) -> f64 {
         let (w, ww, kk) = (self.w[k], self.ww[k], self.kk[k]);
         let xx = kk.xx + st.t.xx + 2.0 * w.x * st.g.x + st.alpha * ww.xx;
         let xy = kk.xy + st.t.xy + w.x * st.g.y + w.y * st.g.x + st.alpha * ww.xy;
         let yy = kk.yy + st.t.yy + 2.0 * w.y * st.g.y + st.alpha * ww.yy;
-        up_sym(xx, xy, yy)
+        lam_sym(xx, xy, yy)
     }
 
     /// Position block of `P(s -> k)` starting from `n` at sample `s` (for tests).
@@ -210,11 +211,40 @@ impl Prefix {
     }
 }
 
-/// `sqrt(max eig)` of the symmetric `[a, b; b, d]` (u_p (4.5) of a position block).
-fn up_sym(a: f64, b: f64, d: f64) -> f64 {
+/// `max(max eig, 0)` of the symmetric `[a, b; b, d]` (`u_p^2`, (4.5), of a position block;
+/// 0 for NaN entries).
+fn lam_sym(a: f64, b: f64, d: f64) -> f64 {
     let mean = 0.5 * (a + d);
     let r = (0.25 * (a - d) * (a - d) + b * b).sqrt();
-    (mean + r).max(0.0).sqrt()
+    (mean + r).max(0.0)
+}
+
+/// The test `sqrt(v) > xi` for `v` in `[0, inf]` (what [`lam_sym`] returns) as one comparison
+/// `v >= threshold`, with no square root per probe.
+///
+/// Exact: the correctly rounded `sqrt` is non-decreasing, so the `v` passing the test are an
+/// up-set of the non-negative doubles, whose bit patterns are ordered like their values; the
+/// threshold is its least element, found by bisection over the bits (`None`: no `v` passes,
+/// as for a NaN or infinite `xi`).
+fn sqrt_over_threshold(xi: f64) -> Option<f64> {
+    let over = |bits: u64| f64::from_bits(bits).sqrt() > xi;
+    let (mut lo, mut hi) = (0u64, f64::INFINITY.to_bits());
+    if over(lo) {
+        return Some(0.0);
+    }
+    if !over(hi) {
+        return None;
+    }
+    // Invariant: !over(lo) && over(hi).
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if over(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(f64::from_bits(hi))
 }
 
 /// The clauses of one path.
@@ -293,9 +323,12 @@ fn path_clauses_with_stride(
         None => {
             let noise: Vec<Matrix3<f64>> = lin.iter().map(|(_, q)| *q).collect();
             let prefix = Prefix::new(&poses, &noise);
+            // `u_p > xi` as `u_p^2 >= threshold` (exactly the same verdicts).
+            let threshold = sqrt_over_threshold(xi);
             Box::new(move |s: usize| {
+                let threshold = threshold?;
                 let start = prefix.start(&n, s);
-                let over = |k: usize| prefix.up(&start, k) > xi;
+                let over = |k: usize| prefix.up2(&start, k) >= threshold;
                 let mut k = s + 1;
                 while k < n_samples {
                     let probe = (k + stride - 1).min(n_samples - 1);
@@ -516,6 +549,28 @@ mod tests {
             total += slow.clauses.len();
         }
         assert!(total > 10, "the paths must produce clauses to compare ({total})");
+    }
+
+    /// `v >= sqrt_over_threshold(xi)` decides `sqrt(v) > xi` exactly, also next to the
+    /// threshold and for the edge values of `xi`.
+    #[test]
+    fn threshold_decides_like_the_square_root() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut xis = vec![0.8, 0.0, -1.0, 1e-300, 1e300, f64::MIN_POSITIVE, f64::MAX];
+        xis.extend((0..200).map(|_| rng.random_range(0.0..3.0)));
+        for xi in xis {
+            let t = sqrt_over_threshold(xi).expect("a finite xi has a threshold");
+            let below = if t > 0.0 { f64::from_bits(t.to_bits() - 1) } else { 0.0 };
+            let mut vs = vec![0.0, t, below, f64::from_bits(t.to_bits() + 1), xi * xi, f64::INFINITY];
+            vs.extend((0..200).map(|_| rng.random_range(0.0..9.0)));
+            for v in vs {
+                assert_eq!(v >= t, v.sqrt() > xi, "xi {xi} v {v} t {t}");
+            }
+            assert!(t == 0.0 || !(below.sqrt() > xi), "xi {xi}: the least such v");
+        }
+        assert_eq!(sqrt_over_threshold(f64::NAN), None);
+        assert_eq!(sqrt_over_threshold(f64::INFINITY), None);
     }
 
     #[test]
