@@ -421,26 +421,38 @@ impl Placement {
             xi_m: params.xi_m,
             dt_s,
         };
-        // Paths are independent: split them over two workers (the study runs before the
-        // Monte Carlo pool starts), results in path order.
-        let chunk = paths.len().div_ceil(prepare_threads()).max(1);
-        let results: Vec<PathClauses> = std::thread::scope(|s| {
-            let handles: Vec<_> = paths
-                .chunks(chunk)
-                .map(|part| {
-                    let platform = &platform;
+        // Paths are independent: the workers (the study runs before the Monte Carlo pool
+        // starts) take the next path from a shared counter, so a worker with short paths or
+        // more of the shared cores does not wait for the other; results go back in path order.
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let workers = prepare_threads().min(paths.len()).max(1);
+        let mut slots: Vec<Option<PathClauses>> = vec![None; paths.len()];
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..workers)
+                .map(|_| {
+                    let (platform, next) = (&platform, &next);
                     s.spawn(move || {
                         // One line-of-sight cache per worker, kept across its paths (exact, so
-                        // the split does not change a clause).
+                        // which worker takes which path does not change a clause).
                         let mut sight = SightCache::new(world, index.points().len());
-                        part.iter()
-                            .map(|p| path_clauses_cached(world, platform, index, p, &mut sight))
-                            .collect::<Vec<_>>()
+                        let mut done = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(p) = paths.get(i) else { break };
+                            done.push((i, path_clauses_cached(world, platform, index, p, &mut sight)));
+                        }
+                        done
                     })
                 })
                 .collect();
-            handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+            for h in handles {
+                for (i, r) in h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)) {
+                    slots[i] = Some(r);
+                }
+            }
         });
+        // Every index below `paths.len()` was taken by exactly one worker.
+        let results: Vec<PathClauses> = slots.into_iter().flatten().collect();
         let empty_windows = results.iter().map(|r| r.empty_windows).sum();
         let per_path: Vec<Vec<Vec<u32>>> = results.iter().map(|r| r.clauses.clone()).collect();
         let all: Vec<Vec<u32>> = per_path.iter().flatten().cloned().collect();
