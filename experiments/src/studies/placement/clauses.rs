@@ -247,6 +247,192 @@ fn sqrt_over_threshold(xi: f64) -> Option<f64> {
     Some(f64::from_bits(hi))
 }
 
+/// A certified upper bound on the computed `u_p^2` ([`Prefix::up2`]) of `P(s -> k)` over a
+/// whole range `s < k <= g`, in O(1): the violation scan skips every probe up to the largest
+/// `g` whose bound is below the threshold, landing on exactly the probe it would reach
+/// probing one by one (each skipped probe is provably not over).
+///
+/// The bound, on `P(s -> k) = S(p_k - p_s) N S^T + sum_{j=s}^{k-1} S(p_k - q_j) Q_j S^T`: the
+/// position block of `S(d) M S(d)^T` is `M_xy + sym(w c^T) + m_thth w w^T` with `|w| = |d|`
+/// and `c` the position-heading column of `M`, so its largest eigenvalue is at most
+/// `lam(M_xy) + 2 |d| |c| + max(m_thth, 0) |d|^2` (Weyl), and that of a sum at most the sum
+/// of the terms'. `|p_k - q_j|` is at most the arc length from `q_j` to `p_g`, so every term
+/// is a polynomial in the arc lengths with prefix-sum coefficients (exact on a straight path).
+///
+/// Round-off is covered with the textbook bound `gamma_m = m eps` for sums and products of
+/// depth `m` (here at most the path's samples plus a few dozen), times the sum of the absolute
+/// values of everything added: `slack_m2` for the distance between the computed `u_p^2` and
+/// the exact one (a `11 (|N| + sum_j |Q_j|) (1 + |x|)^2` magnitude, taken as 32), `gamma` times
+/// the bound's own magnitude for its evaluation, `e_l_m` for the arc lengths; each is doubled
+/// again to cover the rounding of the slack itself.
+struct Certify {
+    /// Arc length up to sample `i`, m (computed; non-decreasing).
+    l: Vec<f64>,
+    /// Prefix sums over steps `j < i` of `lam(Q_xy)` (Gershgorin), `|c_j|`, `L_{j+1} |c_j|`,
+    /// `q_j`, `L_{j+1} q_j`, `L_{j+1}^2 q_j` (`q_j` the heading variance, at least 0).
+    a0: Vec<f64>,
+    c0: Vec<f64>,
+    c1: Vec<f64>,
+    q0: Vec<f64>,
+    q1: Vec<f64>,
+    q2: Vec<f64>,
+    /// `N`'s `lam(N_xy)` (Gershgorin), `|c_N|` and `max(N_thth, 0)`, rounded up.
+    n_lam: f64,
+    n_c: f64,
+    n_th: f64,
+    /// What the computed arc length differences may fall short by, m.
+    e_l_m: f64,
+    /// Relative round-off of the bound's evaluation.
+    gamma: f64,
+    /// How far the computed `u_p^2` may exceed the exact one, m^2.
+    slack_m2: f64,
+}
+
+impl Certify {
+    /// `None` when some input is not finite (then nothing is skipped).
+    fn new(poses: &[Pose], noise: &[Matrix3<f64>], n: &Matrix3<f64>) -> Option<Self> {
+        let eps = f64::EPSILON / 2.0;
+        let up = 1.0 + 4.0 * eps;
+        let steps = noise.len();
+        let depth = (steps + 32) as f64;
+        let mut out = Certify {
+            l: Vec::with_capacity(steps + 1),
+            a0: Vec::with_capacity(steps + 1),
+            c0: Vec::with_capacity(steps + 1),
+            c1: Vec::with_capacity(steps + 1),
+            q0: Vec::with_capacity(steps + 1),
+            q1: Vec::with_capacity(steps + 1),
+            q2: Vec::with_capacity(steps + 1),
+            n_lam: up * ((n[(0, 0)].max(n[(1, 1)]) + n[(0, 1)].abs()).max(0.0)),
+            n_c: up * n[(0, 2)].hypot(n[(1, 2)]),
+            n_th: n[(2, 2)].max(0.0),
+            e_l_m: 0.0,
+            gamma: 0.0,
+            slack_m2: 0.0,
+        };
+        let (mut l, mut a0, mut c0, mut c1, mut q0, mut q1, mut q2) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        // sum_j max |Q_j entry| and max |coordinate|: the magnitude of the prefix-sum terms.
+        let (mut q_abs, mut x_abs) = (0.0f64, 0.0f64);
+        let n_abs = n.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for i in 0..=steps {
+            let p = &poses[i];
+            x_abs = x_abs.max(p.x_m.abs()).max(p.y_m.abs());
+            if i > 0 {
+                let prev = &poses[i - 1];
+                l += (p.x_m - prev.x_m).hypot(p.y_m - prev.y_m);
+                let qj = &noise[i - 1];
+                let a = up * ((qj[(0, 0)].max(qj[(1, 1)]) + qj[(0, 1)].abs()).max(0.0));
+                let c = up * qj[(0, 2)].hypot(qj[(1, 2)]);
+                let q = qj[(2, 2)].max(0.0);
+                // L_{j+1} with j = i - 1: the arc length at sample i.
+                a0 += a;
+                c0 += c;
+                c1 += l * c;
+                q0 += q;
+                q1 += l * q;
+                q2 += l * l * q;
+                q_abs += qj.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            }
+            out.l.push(l);
+            out.a0.push(a0);
+            out.c0.push(c0);
+            out.c1.push(c1);
+            out.q0.push(q0);
+            out.q1.push(q1);
+            out.q2.push(q2);
+        }
+        out.e_l_m = 2.0 * (8.0 * depth * eps * l);
+        out.gamma = 2.0 * (8.0 * depth * eps);
+        let magnitude = 32.0 * (n_abs + q_abs) * (1.0 + x_abs) * (1.0 + x_abs);
+        out.slack_m2 = 2.0 * (8.0 * depth * eps * magnitude);
+        let finite = [l, a0, c0, c1, q0, q1, q2, out.n_lam, out.n_c, out.n_th, out.slack_m2].iter().all(|v| v.is_finite());
+        finite.then_some(out)
+    }
+
+    /// An upper bound on [`Prefix::up2`] of `P(s -> k)` for every `s < k <= g`.
+    fn bound(&self, s: usize, g: usize) -> f64 {
+        let lg = self.l[g] + self.e_l_m;
+        let ls = lg - self.l[s];
+        let d = |v: &[f64]| v[g] - v[s];
+        let t = |v: &[f64]| v[g] + v[s];
+        let start = self.n_lam + 2.0 * ls * self.n_c + self.n_th * ls * ls;
+        let raw = start
+            + d(&self.a0)
+            + 2.0 * (lg * d(&self.c0) - d(&self.c1))
+            + (lg * lg * d(&self.q0) - 2.0 * lg * d(&self.q1) + d(&self.q2));
+        let magnitude = start
+            + t(&self.a0)
+            + 2.0 * (lg * t(&self.c0) + t(&self.c1))
+            + (lg * lg * t(&self.q0) + 2.0 * lg * t(&self.q1) + t(&self.q2));
+        (raw + self.gamma * magnitude + self.slack_m2) * (1.0 + 8.0 * f64::EPSILON)
+    }
+}
+
+/// The first `k > s` whose `u_p^2` (by `prefix`, start terms `start`) reaches `threshold`,
+/// probing every `stride`-th sample from `s` and refining inside the stride that first goes
+/// over. With `cert`, the probes up to the largest `g` it certifies are skipped (`guess`: the
+/// previous start's `g`, where the search begins): the same answer, fewer probes.
+#[allow(clippy::too_many_arguments)]
+fn first_violation(
+    prefix: &Prefix,
+    start: &Start,
+    threshold: f64,
+    s: usize,
+    stride: usize,
+    n_samples: usize,
+    cert: Option<&Certify>,
+    guess: &mut usize,
+) -> Option<usize> {
+    let over = |k: usize| prefix.up2(start, k) >= threshold;
+    let last = n_samples - 1;
+    // Samples s + 1 ..= safe are certified not over.
+    let mut safe = s;
+    if let Some(c) = cert {
+        if s < last {
+            let ok = |g: usize| c.bound(s, g) < threshold;
+            let g = (*guess).clamp(s + 1, last);
+            if ok(g) {
+                // Grow from the guess by doubling steps.
+                safe = g;
+                let mut step = stride;
+                while safe < last {
+                    let t = (safe + step).min(last);
+                    if !ok(t) {
+                        break;
+                    }
+                    safe = t;
+                    step *= 2;
+                }
+            } else {
+                // Shrink: bisect between s (nothing certified) and the failed guess.
+                let (mut lo, mut hi) = (s, g);
+                while hi - lo > stride {
+                    let mid = lo + (hi - lo) / 2;
+                    if ok(mid) {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                safe = lo;
+            }
+            *guess = safe;
+        }
+    }
+    // Probes are s + i stride (the last one capped at the final sample); all those up to
+    // `safe` are not over.
+    let mut k = s + 1 + (safe - s) / stride * stride;
+    while k < n_samples {
+        let probe = (k + stride - 1).min(last);
+        if probe > safe && over(probe) {
+            // Refine inside the stride (samples up to `safe` are not over).
+            return (k.max(safe + 1)..=probe).find(|&j| over(j));
+        }
+        k = probe + 1;
+    }
+    None
+}
+
 /// The clauses of one path.
 pub fn path_clauses(world: &World, platform: &Platform<'_>, index: &LandmarkIndex, path: &RecordedPath) -> PathClauses {
     let mut sight = SightCache::new(world, index.points().len());
@@ -264,7 +450,7 @@ pub fn path_clauses_cached(
     sight: &mut SightCache<'_>,
 ) -> PathClauses {
     let stride = ((SCAN_STRIDE_S / platform.dt_s).floor() as usize).max(1);
-    path_clauses_with_stride(world, platform, index, path, stride, sight)
+    path_clauses_with_stride(world, platform, index, path, stride, true, sight)
 }
 
 /// Candidates in view at every sample, flattened: sample `j` sees
@@ -280,13 +466,16 @@ impl Visible {
     }
 }
 
-/// [`path_clauses`] with an explicit scan stride in samples.
+/// [`path_clauses`] with an explicit scan stride in samples, and whether the NBE scan skips
+/// the probes [`Certify`] proves below the target (the same clauses, fewer probes).
+#[allow(clippy::too_many_arguments)]
 fn path_clauses_with_stride(
     world: &World,
     platform: &Platform<'_>,
     index: &LandmarkIndex,
     path: &RecordedPath,
     stride: usize,
+    certify: bool,
     sight: &mut SightCache<'_>,
 ) -> PathClauses {
     let poses = sample_poses(path);
@@ -319,26 +508,17 @@ fn path_clauses_with_stride(
     let xi = platform.xi_m;
 
     // The first k > s with u_p(P(s -> k)) > xi, if any.
-    let violation: Box<dyn Fn(usize) -> Option<usize>> = match platform.rgbd {
+    let mut violation: Box<dyn FnMut(usize) -> Option<usize>> = match platform.rgbd {
         None => {
             let noise: Vec<Matrix3<f64>> = lin.iter().map(|(_, q)| *q).collect();
             let prefix = Prefix::new(&poses, &noise);
+            let cert = if certify { Certify::new(&poses, &noise, &n) } else { None };
             // `u_p > xi` as `u_p^2 >= threshold` (exactly the same verdicts).
             let threshold = sqrt_over_threshold(xi);
+            let mut guess = 0usize;
             Box::new(move |s: usize| {
-                let threshold = threshold?;
                 let start = prefix.start(&n, s);
-                let over = |k: usize| prefix.up2(&start, k) >= threshold;
-                let mut k = s + 1;
-                while k < n_samples {
-                    let probe = (k + stride - 1).min(n_samples - 1);
-                    if over(probe) {
-                        // Refine inside the stride.
-                        return (k..=probe).find(|&j| over(j));
-                    }
-                    k = probe + 1;
-                }
-                None
+                first_violation(&prefix, &start, threshold?, s, stride, n_samples, cert.as_ref(), &mut guess)
             })
         }
         Some(rgbd) => {
@@ -543,12 +723,89 @@ mod tests {
         let mut total = 0;
         for p in &paths {
             let mut sight = SightCache::new(&world, cands.len());
-            let fast = path_clauses_with_stride(&world, &platform, &index, p, stride, &mut sight);
-            let slow = path_clauses_with_stride(&world, &platform, &index, p, 1, &mut sight);
+            let fast = path_clauses_with_stride(&world, &platform, &index, p, stride, false, &mut sight);
+            let slow = path_clauses_with_stride(&world, &platform, &index, p, 1, false, &mut sight);
             assert_eq!(fast.clauses, slow.clauses, "path {}", p.id);
             total += slow.clauses.len();
         }
         assert!(total > 10, "the paths must produce clauses to compare ({total})");
+    }
+
+    /// For every start, the scan that skips certified probes returns the same violation as
+    /// the one that probes them all, and the bound holds at every sample it covers; on the
+    /// 100 Hz planner paths of Table 4.2 and on random walks with random (PSD) noise and
+    /// lateral slip, at several strides. The skip must also save probes there.
+    #[test]
+    fn certified_skip_gives_the_same_violations() {
+        use rand::{RngExt, SeedableRng};
+        let check = |poses: &[Pose], noise: &[Matrix3<f64>], n: &Matrix3<f64>, xi: f64, stride: usize| -> usize {
+            let prefix = Prefix::new(poses, noise);
+            let cert = Certify::new(poses, noise, n).expect("finite inputs");
+            let threshold = sqrt_over_threshold(xi).expect("finite xi");
+            let n_samples = poses.len();
+            let (mut guess, mut unused) = (0usize, 0usize);
+            let mut certified = 0;
+            for s in 0..n_samples {
+                let start = prefix.start(n, s);
+                let plain = first_violation(&prefix, &start, threshold, s, stride, n_samples, None, &mut unused);
+                let before = guess;
+                let skip = first_violation(&prefix, &start, threshold, s, stride, n_samples, Some(&cert), &mut guess);
+                assert_eq!(plain, skip, "s {s} stride {stride} guess {before} -> {guess}");
+                if guess > s {
+                    certified += guess - s;
+                    let b = cert.bound(s, guess);
+                    assert!(b < threshold);
+                    for k in s + 1..=guess {
+                        assert!(prefix.up2(&start, k) <= b, "s {s} k {k}");
+                    }
+                }
+            }
+            certified
+        };
+        // Planner paths at 100 Hz with the noise of Table 4.2, as clause generation builds them.
+        let world = World::builtin("floor").expect("floor");
+        let body = Body::FriWalk(FriWalk {
+            sigma_v2_m2ps2: 0.09,
+            sigma_omega2_rad2ps2: 0.64,
+            sigma_v_omega: 0.0,
+            odometry_period_s: 0.01,
+            ..FriWalk::default()
+        });
+        let n = ArucoCamera::table_4_2().covariance.matrix();
+        let paths = locus_worlds::pathgen::planner_paths(&world, 3, 5, 1.0, 0.01).expect("paths");
+        let mut certified = 0;
+        for p in &paths {
+            let poses = sample_poses(p);
+            let noise: Vec<Matrix3<f64>> = (0..poses.len() - 1)
+                .map(|j| {
+                    let dt = (p.samples[j + 1].t_s - p.samples[j].t_s).max(1e-9);
+                    body.linearize(&poses[j], &body.true_input(&poses[j], &poses[j + 1], dt)).1
+                })
+                .collect();
+            for (xi, stride) in [(0.8, 16), (0.3, 16), (0.8, 1), (2.0, 5)] {
+                certified += check(&poses, &noise, &n, xi, stride);
+            }
+        }
+        assert!(certified > 0, "the bound must certify probes on the thesis's paths");
+        // Random walks: sharp turns, sideways steps, correlated random noise.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..20 {
+            let mut poses = vec![Pose::new(rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0), 0.0)];
+            let mut noise = Vec::new();
+            for _ in 0..400 {
+                let p = *poses.last().expect("non-empty");
+                let th = p.theta_rad + rng.random_range(-0.5..0.5);
+                let (fwd, side) = (rng.random_range(0.0..0.05), rng.random_range(-0.01..0.01));
+                poses.push(Pose::new(p.x_m + fwd * th.cos() - side * th.sin(), p.y_m + fwd * th.sin() + side * th.cos(), th));
+                let g = Matrix3::from_fn(|_, _| rng.random_range(-0.01..0.01));
+                noise.push(g * g.transpose());
+            }
+            let g = Matrix3::from_fn(|_, _| rng.random_range(-0.05..0.05));
+            let n0 = g * g.transpose();
+            for (xi, stride) in [(0.05, 4), (0.1, 1), (0.2, 7)] {
+                check(&poses, &noise, &n0, xi, stride);
+            }
+        }
     }
 
     /// `v >= sqrt_over_threshold(xi)` decides `sqrt(v) > xi` exactly, also next to the
