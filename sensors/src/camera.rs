@@ -383,6 +383,43 @@ pub struct LandmarkIndex {
     /// `cell_start[c]..cell_start[c + 1]` are the entries of cell `c = iy * nx + ix` in `items`.
     cell_start: Vec<u32>,
     items: Vec<u32>,
+    /// The same points in cells [`FINE_SPLIT`] times smaller, for
+    /// [`LandmarkIndex::for_each_close`] (`None` when that grid would be too large).
+    fine: Option<FineGrid>,
+}
+
+/// How many times smaller (per axis) the cells of the fine grid are: a camera's SDA spans
+/// several of them, so a query visits about its own area instead of whole cells around it.
+const FINE_SPLIT: f64 = 4.0;
+
+/// A second grid over the points, each entry carrying its point and its cell in the main grid.
+#[derive(Clone, Debug)]
+struct FineGrid {
+    cell_m: f64,
+    nx: usize,
+    ny: usize,
+    cell_start: Vec<u32>,
+    items: Vec<FineItem>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct FineItem {
+    index: u32,
+    /// Column and row of the point's cell in the main grid.
+    cell: [u32; 2],
+    point: [f64; 2],
+}
+
+/// The cells `lo..=hi` of a grid axis (`n` cells of side `cell` from `origin`) that the interval
+/// `[lo_m, hi_m]` overlaps; `None` when none (or for NaN bounds).
+fn cell_range(lo_m: f64, hi_m: f64, origin: f64, cell: f64, n: usize) -> Option<(usize, usize)> {
+    let (a, b) = ((lo_m - origin) / cell, (hi_m - origin) / cell);
+    // Written so that a NaN bound (a NaN rectangle) also fails.
+    let overlaps = b >= 0.0 && a < n as f64;
+    if !overlaps {
+        return None;
+    }
+    Some((a.max(0.0) as usize, (b as usize).min(n - 1)))
 }
 
 impl LandmarkIndex {
@@ -404,7 +441,16 @@ impl LandmarkIndex {
         }
         if count == 0 {
             let cell = if cell_m.is_finite() && cell_m > 0.0 { cell_m } else { 1.0 };
-            return Self { points, origin: [0.0; 2], cell_m: cell, nx: 0, ny: 0, cell_start: vec![0], items: vec![] };
+            return Self {
+                points,
+                origin: [0.0; 2],
+                cell_m: cell,
+                nx: 0,
+                ny: 0,
+                cell_start: vec![0],
+                items: vec![],
+                fine: None,
+            };
         }
         let extent = [max[0] - min[0], max[1] - min[1]];
         let mut cell = if cell_m.is_finite() && cell_m > 0.0 {
@@ -442,7 +488,36 @@ impl LandmarkIndex {
             items[fill[c] as usize] = i as u32;
             fill[c] += 1;
         }
-        Self { points, origin: min, cell_m: cell, nx, ny, cell_start, items }
+        // The fine grid, under the same cap on its cell count.
+        let fine_cell = cell / FINE_SPLIT;
+        let (ffx, ffy) = dims(fine_cell);
+        let fine = (ffx * ffy <= max_cells).then(|| {
+            let (fnx, fny) = (ffx as usize, ffy as usize);
+            let fine_of = |p: &[f64; 2]| {
+                let ix = (((p[0] - min[0]) / fine_cell) as usize).min(fnx - 1);
+                let iy = (((p[1] - min[1]) / fine_cell) as usize).min(fny - 1);
+                iy * fnx + ix
+            };
+            let mut start = vec![0u32; fnx * fny + 1];
+            for (_, p) in finite() {
+                start[fine_of(p) + 1] += 1;
+            }
+            for c in 0..fnx * fny {
+                start[c + 1] += start[c];
+            }
+            let mut fill = start.clone();
+            let empty = FineItem { index: 0, cell: [0; 2], point: [0.0; 2] };
+            let mut fine_items = vec![empty; count];
+            for (i, p) in finite() {
+                let c = fine_of(p);
+                let main = cell_of(p);
+                let cell = [(main % nx) as u32, (main / nx) as u32];
+                fine_items[fill[c] as usize] = FineItem { index: i as u32, cell, point: *p };
+                fill[c] += 1;
+            }
+            FineGrid { cell_m: fine_cell, nx: fnx, ny: fny, cell_start: start, items: fine_items }
+        });
+        Self { points, origin: min, cell_m: cell, nx, ny, cell_start, items, fine }
     }
 
     /// The indexed points, in the order given to [`LandmarkIndex::new`].
@@ -471,15 +546,7 @@ impl LandmarkIndex {
         if self.nx == 0 {
             return;
         }
-        let range = |lo: f64, hi: f64, origin: f64, n: usize| -> Option<(usize, usize)> {
-            let (a, b) = ((lo - origin) / self.cell_m, (hi - origin) / self.cell_m);
-            // Written so that a NaN bound (a NaN rectangle) also fails.
-            let overlaps = b >= 0.0 && a < n as f64;
-            if !overlaps {
-                return None;
-            }
-            Some((a.max(0.0) as usize, (b as usize).min(n - 1)))
-        };
+        let range = |lo: f64, hi: f64, origin: f64, n: usize| cell_range(lo, hi, origin, self.cell_m, n);
         let Some((x0, x1)) = range(rect.min[0], rect.max[0], self.origin[0], self.nx) else { return };
         let Some((y0, y1)) = range(rect.min[1], rect.max[1], self.origin[1], self.ny) else { return };
         for iy in y0..=y1 {
@@ -487,6 +554,36 @@ impl LandmarkIndex {
             let (s, e) = (self.cell_start[row + x0] as usize, self.cell_start[row + x1 + 1] as usize);
             for &i in &self.items[s..e] {
                 f(i, self.points[i as usize]);
+            }
+        }
+    }
+
+    /// Calls `f(index, point)` for some of the points [`LandmarkIndex::for_each_near`] visits
+    /// for `rect`, among them every one within `slack_m` of `rect` (per axis): a caller that
+    /// only keeps points so close gets the same set, from far fewer candidates (the fine grid's
+    /// cells under the widened rectangle, each point kept only if its main cell is one that
+    /// `for_each_near` visits). Without a fine grid, or for a `slack_m` that is not finite and
+    /// non-negative, this is `for_each_near`.
+    pub fn for_each_close(&self, rect: &Bounds, slack_m: f64, mut f: impl FnMut(u32, [f64; 2])) {
+        let Some(fine) = self.fine.as_ref().filter(|_| slack_m.is_finite() && slack_m >= 0.0) else {
+            return self.for_each_near(rect, f);
+        };
+        let range = |lo: f64, hi: f64, origin: f64, n: usize| cell_range(lo, hi, origin, self.cell_m, n);
+        let Some((x0, x1)) = range(rect.min[0], rect.max[0], self.origin[0], self.nx) else { return };
+        let Some((y0, y1)) = range(rect.min[1], rect.max[1], self.origin[1], self.ny) else { return };
+        let fine_range = |lo: f64, hi: f64, origin: f64, n: usize| cell_range(lo, hi, origin, fine.cell_m, n);
+        let (lo, hi) = ([rect.min[0] - slack_m, rect.min[1] - slack_m], [rect.max[0] + slack_m, rect.max[1] + slack_m]);
+        let Some((fx0, fx1)) = fine_range(lo[0], hi[0], self.origin[0], fine.nx) else { return };
+        let Some((fy0, fy1)) = fine_range(lo[1], hi[1], self.origin[1], fine.ny) else { return };
+        let (x0, x1, y0, y1) = (x0 as u32, x1 as u32, y0 as u32, y1 as u32);
+        for iy in fy0..=fy1 {
+            let row = iy * fine.nx;
+            let (s, e) = (fine.cell_start[row + fx0] as usize, fine.cell_start[row + fx1 + 1] as usize);
+            for item in &fine.items[s..e] {
+                let [cx, cy] = item.cell;
+                if (x0..=x1).contains(&cx) && (y0..=y1).contains(&cy) {
+                    f(item.index, item.point);
+                }
             }
         }
     }
@@ -612,7 +709,13 @@ impl ArucoCamera {
         let frame = CameraFrame::new(&cam);
         let slope = self.sda.half_slope();
         let origin = cam.position();
-        index.for_each_near(&self.sda.world_bounds(&cam), |i, p| {
+        // A point the containment test accepts lies within its tolerance of the trapezoid
+        // (`SDA_TOLERANCE_M` on x, on y plus `slope` times that on x) up to the round-off of
+        // the frame change, so within this of the trapezoid's bounding box: the close points
+        // are all the near points the test can accept.
+        let scale_m = 1.0 + origin[0].abs() + origin[1].abs() + self.sda.r_max_m.abs();
+        let slack_m = 1e3 * SDA_TOLERANCE_M * (2.0 + slope.abs()) + 1e-9 * scale_m;
+        index.for_each_close(&self.sda.world_bounds(&cam), slack_m, |i, p| {
             if self.sda.contains_local_with(frame.to_local(p), slope) && line_of_sight(i, origin, p) {
                 out.push(i);
             }
@@ -854,6 +957,49 @@ mod tests {
             let mut none = Vec::new();
             idx.for_each_near(&Bounds { min: [f64::NAN; 2], max: [f64::NAN; 2] }, |i, _| none.push(i));
             assert!(none.is_empty());
+        }
+    }
+
+    /// `for_each_close` visits a subset of `for_each_near`'s points that holds every one within
+    /// the slack of the rectangle, for rectangles at all scales against the grid (the
+    /// visibility test relies on exactly that to give the same set from the fine grid).
+    #[test]
+    fn close_points_are_the_near_ones_within_the_slack() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for cell in [0.7, 1.0, 2.5, 4.0] {
+            let mut pts: Vec<[f64; 2]> =
+                (0..3000).map(|_| [rng.random_range(-3.0..60.0), rng.random_range(-3.0..40.0)]).collect();
+            // Points on cell borders of both grids and one at the far corner.
+            pts.extend((0..40).map(|i| [-3.0 + f64::from(i) * cell / 4.0, 7.0]));
+            pts.push([60.0, 40.0]);
+            let index = LandmarkIndex::new(&pts, cell);
+            // 0.7 m: the fine grid would pass the cell cap, the query falls back.
+            assert_eq!(index.fine.is_some(), cell >= 1.0);
+            for q in 0..400 {
+                let c = [rng.random_range(-8.0..65.0), rng.random_range(-8.0..45.0)];
+                let half = [rng.random_range(0.0..6.0), rng.random_range(0.0..6.0)];
+                let rect = Bounds { min: [c[0] - half[0], c[1] - half[1]], max: [c[0] + half[0], c[1] + half[1]] };
+                let slack = [0.0, 1e-6, 0.3, 2.0][q % 4];
+                let mut near = Vec::new();
+                index.for_each_near(&rect, |i, _| near.push(i));
+                let mut close = Vec::new();
+                index.for_each_close(&rect, slack, |i, p| {
+                    assert_eq!(p, pts[i as usize]);
+                    close.push(i);
+                });
+                near.sort_unstable();
+                close.sort_unstable();
+                assert!(close.iter().all(|i| near.binary_search(i).is_ok()), "cell {cell} rect {rect:?}");
+                let within = |p: [f64; 2]| {
+                    (0..2).all(|a| p[a] >= rect.min[a] - slack && p[a] <= rect.max[a] + slack)
+                };
+                for &i in &near {
+                    if within(pts[i as usize]) {
+                        assert!(close.binary_search(&i).is_ok(), "cell {cell} rect {rect:?} slack {slack} point {i}");
+                    }
+                }
+            }
         }
     }
 
