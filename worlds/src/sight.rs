@@ -39,6 +39,8 @@ enum Piece {
     /// Vertices counter-clockwise.
     Polygon {
         points: Vec<[f64; 2]>,
+        /// `1 / |edge i|` (edge i from point i to the next; 0 for a degenerate edge).
+        inv_len: Vec<f64>,
         min: [f64; 2],
         max: [f64; 2],
     },
@@ -95,10 +97,16 @@ fn norm(a: [f64; 2]) -> f64 {
 
 /// Distance from `p` to the segment a-b.
 fn point_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    point_segment2(p, a, b).sqrt()
+}
+
+/// Squared distance from `p` to the segment a-b.
+fn point_segment2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let ab = sub(b, a);
     let len2 = dot(ab, ab);
     let t = if len2 > 0.0 { (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    norm(sub(p, [a[0] + t * ab[0], a[1] + t * ab[1]]))
+    let d = sub(p, [a[0] + t * ab[0], a[1] + t * ab[1]]);
+    dot(d, d)
 }
 
 /// Whether the segments a-b and c-d meet (touching counts).
@@ -110,24 +118,22 @@ fn segments_meet(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
     (d1 * d2 <= 0.0) && (d3 * d4 <= 0.0)
 }
 
-/// Distance between the segments a-b and c-d (0 when they meet).
-fn segment_segment(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> f64 {
+/// Squared distance between the segments a-b and c-d (0 when they meet).
+fn segment_segment2(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> f64 {
     if segments_meet(a, b, c, d) {
         return 0.0;
     }
-    point_segment(a, c, d).min(point_segment(b, c, d)).min(point_segment(c, a, b)).min(point_segment(d, a, b))
+    point_segment2(a, c, d).min(point_segment2(b, c, d)).min(point_segment2(c, a, b)).min(point_segment2(d, a, b))
 }
 
 /// Inward distance of `q` from the edges of a counter-clockwise convex polygon: positive
 /// inside (the depth), negative outside.
-fn polygon_depth(points: &[[f64; 2]], q: [f64; 2]) -> f64 {
+fn polygon_depth(points: &[[f64; 2]], inv_len: &[f64], q: [f64; 2]) -> f64 {
     let mut depth = f64::INFINITY;
     for i in 0..points.len() {
         let (a, b) = (points[i], points[(i + 1) % points.len()]);
-        let e = sub(b, a);
-        let len = norm(e);
-        if len > 0.0 {
-            depth = depth.min(cross(e, sub(q, a)) / len);
+        if inv_len[i] > 0.0 {
+            depth = depth.min(cross(sub(b, a), sub(q, a)) * inv_len[i]);
         }
     }
     depth
@@ -209,13 +215,15 @@ impl<'w> SightCache<'w> {
             }
             let d = match piece {
                 Piece::Circle { center, radius_m, .. } => point_segment(*center, a, b) - radius_m,
-                Piece::Polygon { points, .. } => {
-                    if polygon_depth(points, a) >= 0.0 {
+                Piece::Polygon { points, inv_len, .. } => {
+                    if polygon_depth(points, inv_len, a) >= 0.0 {
                         0.0
                     } else {
+                        // One square root per piece: the root of the least squared distance.
                         (0..points.len())
-                            .map(|i| segment_segment(a, b, points[i], points[(i + 1) % points.len()]))
+                            .map(|i| segment_segment2(a, b, points[i], points[(i + 1) % points.len()]))
                             .fold(f64::INFINITY, f64::min)
+                            .sqrt()
                     }
                 }
             };
@@ -286,7 +294,7 @@ impl<'w> SightCache<'w> {
             }
             let depth = |q: [f64; 2]| match piece {
                 Piece::Circle { center, radius_m, .. } => radius_m - norm(sub(q, *center)),
-                Piece::Polygon { points, .. } => polygon_depth(points, q),
+                Piece::Polygon { points, inv_len, .. } => polygon_depth(points, inv_len, q),
             };
             if depth(b) > -SAFETY_M {
                 // The target is inside or on this piece: the chord argument does not hold.
@@ -314,7 +322,13 @@ fn polygon(points: Vec<[f64; 2]>) -> Piece {
         min = [min[0].min(p[0]), min[1].min(p[1])];
         max = [max[0].max(p[0]), max[1].max(p[1])];
     }
-    Piece::Polygon { points, min, max }
+    let inv_len = (0..points.len())
+        .map(|i| {
+            let len = norm(sub(points[(i + 1) % points.len()], points[i]));
+            if len > 0.0 { 1.0 / len } else { 0.0 }
+        })
+        .collect();
+    Piece::Polygon { points, inv_len, min, max }
 }
 
 #[cfg(test)]
