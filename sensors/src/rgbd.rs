@@ -106,6 +106,55 @@ impl WallLine {
     }
 }
 
+/// The wall faces [`RgbdCamera::visible_walls`] considers, in its order (walls first, each as
+/// its four faces, then polygon obstacles), with their bounding boxes.
+#[derive(Clone, Debug)]
+pub struct WallFaces {
+    faces: Vec<Face>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Face {
+    line: WallLine,
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+impl WallFaces {
+    /// The faces of `world`'s walls and polygon obstacles.
+    pub fn new(world: &World) -> Self {
+        let mut faces = Vec::new();
+        let mut add = |line: WallLine| {
+            let lo = [line.a[0].min(line.b[0]), line.a[1].min(line.b[1])];
+            let hi = [line.a[0].max(line.b[0]), line.a[1].max(line.b[1])];
+            faces.push(Face { line, lo, hi });
+        };
+        for w in world.walls() {
+            let c = w.corners();
+            for k in 0..4 {
+                add(WallLine { a: c[k], b: c[(k + 1) % 4] });
+            }
+        }
+        for o in world.obstacles() {
+            let Obstacle::Polygon { points } = o else { continue };
+            // Faces must run with the solid on their left: counter-clockwise outlines as given,
+            // clockwise ones reversed (the map accepts either orientation).
+            let n = points.len();
+            let twice_area: f64 = (0..n)
+                .map(|k| {
+                    let (p, q) = (points[k], points[(k + 1) % n]);
+                    p[0] * q[1] - q[0] * p[1]
+                })
+                .sum();
+            for k in 0..n {
+                let (p, q) = (points[k], points[(k + 1) % n]);
+                add(if twice_area >= 0.0 { WallLine { a: p, b: q } } else { WallLine { a: q, b: p } });
+            }
+        }
+        Self { faces }
+    }
+}
+
 impl RgbdCamera {
     /// Its section of the experiment reference; the defaults are [`RgbdCamera::table_4_5`].
     pub const REFERENCE: Section = Section {
@@ -167,6 +216,12 @@ impl RgbdCamera {
     /// in map order: walls first (each as its four faces), then polygon obstacles. Each face is
     /// returned whole; only its line enters the measurement.
     pub fn visible_walls(&self, world: &World, body: &Pose) -> Vec<WallLine> {
+        self.visible_walls_in(world, &WallFaces::new(world), body)
+    }
+
+    /// [`RgbdCamera::visible_walls`] with the faces of `world` computed once ([`WallFaces::new`]
+    /// of the same world) for callers that ask at many poses.
+    pub fn visible_walls_in(&self, world: &World, faces: &WallFaces, body: &Pose) -> Vec<WallLine> {
         let mut out: Vec<WallLine> = Vec::new();
         let cam = self.mount.camera_pose(body);
         if !cam.is_finite() {
@@ -175,20 +230,18 @@ impl RgbdCamera {
         let frame = CameraFrame::new(&cam);
         let bounds = self.sda.world_bounds(&cam);
         let origin = cam.position();
-        let mut consider = |face: WallLine| {
-            let lo = [face.a[0].min(face.b[0]), face.a[1].min(face.b[1])];
-            let hi = [face.a[0].max(face.b[0]), face.a[1].max(face.b[1])];
+        for &Face { line: face, lo, hi } in &faces.faces {
             if hi[0] < bounds.min[0] || lo[0] > bounds.max[0] || hi[1] < bounds.min[1] || lo[1] > bounds.max[1] {
-                return;
+                continue;
             }
             // Back faces (and faces seen exactly edge-on) show no surface to the camera.
             if face.signed_distance(origin) <= SDA_TOLERANCE_M {
-                return;
+                continue;
             }
-            let Some((t0, t1)) = self.clip(frame.to_local(face.a), frame.to_local(face.b)) else { return };
+            let Some((t0, t1)) = self.clip(frame.to_local(face.a), frame.to_local(face.b)) else { continue };
             let at = |t: f64| [face.a[0] + t * (face.b[0] - face.a[0]), face.a[1] + t * (face.b[1] - face.a[1])];
             if !LOS_SAMPLES.iter().any(|f| world.line_of_sight(origin, at(t0 + f * (t1 - t0)))) {
-                return;
+                continue;
             }
             let same_line = |o: &WallLine| {
                 let (u, v) = (face.unit(), o.unit());
@@ -198,28 +251,6 @@ impl RgbdCamera {
             };
             if !out.iter().any(same_line) {
                 out.push(face);
-            }
-        };
-        for w in world.walls() {
-            let c = w.corners();
-            for k in 0..4 {
-                consider(WallLine { a: c[k], b: c[(k + 1) % 4] });
-            }
-        }
-        for o in world.obstacles() {
-            let Obstacle::Polygon { points } = o else { continue };
-            // Faces must run with the solid on their left: counter-clockwise outlines as given,
-            // clockwise ones reversed (the map accepts either orientation).
-            let n = points.len();
-            let twice_area: f64 = (0..n)
-                .map(|k| {
-                    let (p, q) = (points[k], points[(k + 1) % n]);
-                    p[0] * q[1] - q[0] * p[1]
-                })
-                .sum();
-            for k in 0..n {
-                let (p, q) = (points[k], points[(k + 1) % n]);
-                consider(if twice_area >= 0.0 { WallLine { a: p, b: q } } else { WallLine { a: q, b: p } });
             }
         }
         out

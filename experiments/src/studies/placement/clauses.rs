@@ -28,7 +28,7 @@ use locus_robots::kinematics::Body;
 use locus_robots::metrics::u_p;
 use locus_sensors::MeasurementModel;
 use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
-use locus_sensors::rgbd::RgbdCamera;
+use locus_sensors::rgbd::{RgbdCamera, WallFaces};
 use locus_worlds::pathgen::sample_poses;
 use locus_worlds::paths::RecordedPath;
 use locus_worlds::sight::SightCache;
@@ -523,16 +523,20 @@ fn path_clauses_with_stride(
         }
         Some(rgbd) => {
             // Wall measurements available at every sample (model, H at the true pose, R).
-            let walls: Vec<Option<(DMatrix<f64>, DMatrix<f64>)>> = poses
+            let faces = WallFaces::new(world);
+            // With `H^T` once per sample instead of twice per start and step (a transpose is
+            // exact: the same products).
+            let walls: Vec<Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>> = poses
                 .iter()
                 .map(|p| {
-                    let w = rgbd.visible_walls(world, p);
+                    let w = rgbd.visible_walls_in(world, &faces, p);
                     if w.is_empty() {
                         return None;
                     }
                     let m = rgbd.model(&w);
                     let x = nalgebra::Vector3::new(p.x_m, p.y_m, p.theta_rad);
-                    Some((m.jacobian(&x), m.noise_covariance()))
+                    let h = m.jacobian(&x);
+                    Some((h.transpose(), h, m.noise_covariance()))
                 })
                 .collect();
             let lin = &lin;
@@ -541,11 +545,11 @@ fn path_clauses_with_stride(
                 for k in s + 1..n_samples {
                     let (a, q) = &lin[k - 1];
                     p = a * p * a.transpose() + q;
-                    if let Some((h, r)) = &walls[k] {
+                    if let Some((ht, h, r)) = &walls[k] {
                         let ph = DMatrix::from_iterator(3, 3, p.iter().copied());
-                        let s_mat = h * &ph * h.transpose() + r;
+                        let s_mat = h * &ph * ht + r;
                         if let Some(s_inv) = s_mat.try_inverse() {
-                            let k_gain = &ph * h.transpose() * s_inv;
+                            let k_gain = &ph * ht * s_inv;
                             let upd = &ph - &k_gain * h * &ph;
                             p = Matrix3::from_iterator(upd.iter().copied());
                             p = 0.5 * (p + p.transpose());
