@@ -494,10 +494,12 @@ fn path_clauses_with_stride(
         visible.items.extend_from_slice(&buf);
         visible.offsets.push(visible.items.len());
     }
-    let mut seen: Vec<u32> = visible.items.clone();
-    seen.sort_unstable();
-    seen.dedup();
-    out.seen = seen;
+    // Sorted and distinct by marking (a sort of every sighting cost more than the scan).
+    let mut marked = vec![false; index.points().len()];
+    for &c in &visible.items {
+        marked[c as usize] = true;
+    }
+    out.seen = (0..marked.len() as u32).filter(|&c| marked[c as usize]).collect();
     // Step inputs and their process noise along the (true) path.
     let dt: Vec<f64> = path.samples.windows(2).map(|w| (w[1].t_s - w[0].t_s).max(1e-9)).collect();
     let inputs: Vec<_> =
