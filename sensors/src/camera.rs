@@ -412,6 +412,7 @@ struct FineItem {
 
 /// The cells `lo..=hi` of a grid axis (`n` cells of side `cell` from `origin`) that the interval
 /// `[lo_m, hi_m]` overlaps; `None` when none (or for NaN bounds).
+#[inline]
 fn cell_range(lo_m: f64, hi_m: f64, origin: f64, cell: f64, n: usize) -> Option<(usize, usize)> {
     let (a, b) = ((lo_m - origin) / cell, (hi_m - origin) / cell);
     // Written so that a NaN bound (a NaN rectangle) also fails.
@@ -991,9 +992,7 @@ mod tests {
                 near.sort_unstable();
                 close.sort_unstable();
                 assert!(close.iter().all(|i| near.binary_search(i).is_ok()), "cell {cell} rect {rect:?}");
-                let within = |p: [f64; 2]| {
-                    (0..2).all(|a| p[a] >= rect.min[a] - slack && p[a] <= rect.max[a] + slack)
-                };
+                let within = |p: [f64; 2]| (0..2).all(|a| p[a] >= rect.min[a] - slack && p[a] <= rect.max[a] + slack);
                 for &i in &near {
                     if within(pts[i as usize]) {
                         assert!(close.binary_search(&i).is_ok(), "cell {cell} rect {rect:?} slack {slack} point {i}");

@@ -345,7 +345,8 @@ impl Certify {
         out.gamma = 2.0 * (8.0 * depth * eps);
         let magnitude = 32.0 * (n_abs + q_abs) * (1.0 + x_abs) * (1.0 + x_abs);
         out.slack_m2 = 2.0 * (8.0 * depth * eps * magnitude);
-        let finite = [l, a0, c0, c1, q0, q1, q2, out.n_lam, out.n_c, out.n_th, out.slack_m2].iter().all(|v| v.is_finite());
+        let finite =
+            [l, a0, c0, c1, q0, q1, q2, out.n_lam, out.n_c, out.n_th, out.slack_m2].iter().all(|v| v.is_finite());
         finite.then_some(out)
     }
 
@@ -387,37 +388,35 @@ fn first_violation(
     let last = n_samples - 1;
     // Samples s + 1 ..= safe are certified not over.
     let mut safe = s;
-    if let Some(c) = cert {
-        if s < last {
-            let ok = |g: usize| c.bound(s, g) < threshold;
-            let g = (*guess).clamp(s + 1, last);
-            if ok(g) {
-                // Grow from the guess by doubling steps.
-                safe = g;
-                let mut step = stride;
-                while safe < last {
-                    let t = (safe + step).min(last);
-                    if !ok(t) {
-                        break;
-                    }
-                    safe = t;
-                    step *= 2;
+    if let Some(c) = cert.filter(|_| s < last) {
+        let ok = |g: usize| c.bound(s, g) < threshold;
+        let g = (*guess).clamp(s + 1, last);
+        if ok(g) {
+            // Grow from the guess by doubling steps.
+            safe = g;
+            let mut step = stride;
+            while safe < last {
+                let t = (safe + step).min(last);
+                if !ok(t) {
+                    break;
                 }
-            } else {
-                // Shrink: bisect between s (nothing certified) and the failed guess.
-                let (mut lo, mut hi) = (s, g);
-                while hi - lo > stride {
-                    let mid = lo + (hi - lo) / 2;
-                    if ok(mid) {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
-                }
-                safe = lo;
+                safe = t;
+                step *= 2;
             }
-            *guess = safe;
+        } else {
+            // Shrink: bisect between s (nothing certified) and the failed guess.
+            let (mut lo, mut hi) = (s, g);
+            while hi - lo > stride {
+                let mid = lo + (hi - lo) / 2;
+                if ok(mid) {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            safe = lo;
         }
+        *guess = safe;
     }
     // Probes are s + i stride (the last one capped at the final sample); all those up to
     // `safe` are not over.
@@ -432,6 +431,9 @@ fn first_violation(
     }
     None
 }
+
+/// A sample's wall measurement for the EKF: `H^T`, `H` (at the true pose) and `R`.
+type WallStep = (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>);
 
 /// The clauses of one path.
 pub fn path_clauses(world: &World, platform: &Platform<'_>, index: &LandmarkIndex, path: &RecordedPath) -> PathClauses {
@@ -528,7 +530,7 @@ fn path_clauses_with_stride(
             let faces = WallFaces::new(world);
             // With `H^T` once per sample instead of twice per start and step (a transpose is
             // exact: the same products).
-            let walls: Vec<Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>> = poses
+            let walls: Vec<Option<WallStep>> = poses
                 .iter()
                 .map(|p| {
                     let w = rgbd.visible_walls_in(world, &faces, p);
@@ -802,7 +804,11 @@ mod tests {
                 let p = *poses.last().expect("non-empty");
                 let th = p.theta_rad + rng.random_range(-0.5..0.5);
                 let (fwd, side) = (rng.random_range(0.0..0.05), rng.random_range(-0.01..0.01));
-                poses.push(Pose::new(p.x_m + fwd * th.cos() - side * th.sin(), p.y_m + fwd * th.sin() + side * th.cos(), th));
+                poses.push(Pose::new(
+                    p.x_m + fwd * th.cos() - side * th.sin(),
+                    p.y_m + fwd * th.sin() + side * th.cos(),
+                    th,
+                ));
                 let g = Matrix3::from_fn(|_, _| rng.random_range(-0.01..0.01));
                 noise.push(g * g.transpose());
             }
@@ -830,7 +836,7 @@ mod tests {
             for v in vs {
                 assert_eq!(v >= t, v.sqrt() > xi, "xi {xi} v {v} t {t}");
             }
-            assert!(t == 0.0 || !(below.sqrt() > xi), "xi {xi}: the least such v");
+            assert!(t == 0.0 || below.sqrt() <= xi, "xi {xi}: the least such v");
         }
         assert_eq!(sqrt_over_threshold(f64::NAN), None);
         assert_eq!(sqrt_over_threshold(f64::INFINITY), None);
