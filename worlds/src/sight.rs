@@ -306,13 +306,70 @@ impl<'w> SightCache<'w> {
             // longer. [`SAFETY_M`] comes off the depth before the division, so that the
             // rounding of the quotient stays inside the slack.
             let from_target = 1.0 - tm;
-            let r = depth([a[0] + tm * d[0], a[1] + tm * d[1]]) - SAFETY_M;
+            let q = [a[0] + tm * d[0], a[1] + tm * d[1]];
+            let r = depth(q) - SAFETY_M;
             if r > 0.0 && from_target > 0.0 {
                 best = best.max(r / from_target);
+            }
+            if let Piece::Polygon { points, inv_len, .. } = piece {
+                best = best.max(shadow_margin(points, inv_len, q, r, a, b));
             }
         }
         best
     }
+}
+
+/// How far the origin `a` may move while the segment to the target `b` still crosses the
+/// half-size copy `Q = q + (P - q) / 2` of the convex polygon `P` about its chord middle `q`
+/// (depth `r` in `P`, `b` outside `P`); 0 when this does not certify more.
+///
+/// Every point of `Q` is at least `r / 2` deep in `P` (depth is concave and `q` is `r` deep),
+/// so a segment to `b` through `Q` has a chord of at least `r / 2` in `P` before it leaves
+/// towards `b`: hidden. The origins whose segment to `b` meets `Q` are the points of the cone
+/// from `b` over `Q` that lie beyond `Q`; `a` is one (its segment passes `q`), and so is every
+/// point closer to `a` than both sides of the cone and than `Q` itself (to leave that region
+/// a path must cross a side or pass through `Q`). Behind a long wall the sides are far: the
+/// answer lasts for metres where the chord depth alone gives half the wall's thickness.
+fn shadow_margin(points: &[[f64; 2]], inv_len: &[f64], q: [f64; 2], r: f64, a: [f64; 2], b: [f64; 2]) -> f64 {
+    // r (already less SAFETY_M) / 2 must stay far above the world's boundary tolerance.
+    if !(r > 4.0 * SAFETY_M) || points.len() < 3 {
+        return 0.0;
+    }
+    let half = |v: [f64; 2]| [0.5 * (v[0] + q[0]), 0.5 * (v[1] + q[1])];
+    let n = points.len();
+    // `a` outside Q: its distance to Q is the least distance to Q's edges.
+    let mut outside = false;
+    let mut to_q = f64::INFINITY;
+    for i in 0..n {
+        let (u, v) = (half(points[i]), half(points[(i + 1) % n]));
+        if inv_len[i] > 0.0 && cross(sub(v, u), sub(a, u)) < 0.0 {
+            outside = true;
+        }
+        to_q = to_q.min(point_segment2(a, u, v));
+    }
+    if !outside {
+        return 0.0;
+    }
+    // The sides of the cone: the lines from b through Q's vertices of extreme angle seen from
+    // b, measured from the direction of q (Q spans less than pi from b, q inside it).
+    let axis = sub(q, b);
+    let (mut lo, mut hi) = ((f64::INFINITY, [0.0; 2]), (f64::NEG_INFINITY, [0.0; 2]));
+    for &v in points {
+        let w = sub(half(v), b);
+        let angle = cross(axis, w).atan2(dot(axis, w));
+        if angle < lo.0 {
+            lo = (angle, w);
+        }
+        if angle > hi.0 {
+            hi = (angle, w);
+        }
+    }
+    let to_line = |w: [f64; 2]| {
+        let len = norm(w);
+        if len > 0.0 { cross(w, sub(a, b)).abs() / len } else { 0.0 }
+    };
+    let margin = to_q.sqrt().min(to_line(lo.1)).min(to_line(hi.1));
+    if margin.is_finite() { margin } else { 0.0 }
 }
 
 fn polygon(points: Vec<[f64; 2]>) -> Piece {
@@ -354,9 +411,13 @@ mod tests {
             let (mut agree, mut total) = (0usize, 0usize);
             for step in 0..20_000 {
                 heading += rng.random_range(-0.05..0.05);
-                // Mostly 1 cm steps, every fourth one up to 10 cm: margins are crossed by
-                // small and large moves alike.
-                let len = if step % 4 == 3 { rng.random_range(0.0..0.1) } else { 0.01 };
+                // Mostly 1 cm steps, every fourth one up to 10 cm and every 64th up to 1.5 m
+                // (shadow margins last metres): margins are crossed by small and large moves.
+                let len = match step % 64 {
+                    63 => rng.random_range(0.0..1.5),
+                    s if s % 4 == 3 => rng.random_range(0.0..0.1),
+                    _ => 0.01,
+                };
                 p = [
                     (p[0] + len * heading.cos()).clamp(b.min[0], b.max[0]),
                     (p[1] + len * heading.sin()).clamp(b.min[1], b.max[1]),
