@@ -9,11 +9,13 @@
 //! - **visible**: the segment origin-target keeps a distance `d` from every solid. Moving the
 //!   origin by `delta` moves every point of the segment by at most `delta` (the point at the
 //!   same parameter), so for `delta < d` the new segment still touches no solid;
-//! - **hidden**: a point `q` of the segment lies `r` deep inside a convex solid piece (the
-//!   middle of its chord). The new segment has a point within `delta` of `q`, at least
-//!   `r - delta` deep, and from there it must leave the piece before reaching the target
-//!   (which is not inside it): its chord is at least `r - delta`, more than the world's
-//!   boundary tolerance while `delta < r`.
+//! - **hidden**: a point `q = o + t (p - o)` of the segment from the origin `o` to the target
+//!   `p` lies `r` deep inside a convex solid piece (the middle of its chord). The new segment's
+//!   point at the same parameter is `q + (1 - t) delta`-close to `q` (the target does not
+//!   move), at least `r - (1 - t) delta` deep, and from there it must leave the piece before
+//!   reaching the target (which is not inside it): its chord is at least that depth, more
+//!   than the world's boundary tolerance while `delta < r / (1 - t)`. A wall near the target
+//!   thus keeps a hidden answer for several times its half thickness.
 //!
 //! Margins are computed here from [`World::static_shapes`] and shrunk by [`SAFETY_M`], far
 //! above the round-off of either computation; the answer itself always comes from
@@ -37,6 +39,8 @@ enum Piece {
     /// Vertices counter-clockwise.
     Polygon {
         points: Vec<[f64; 2]>,
+        /// `1 / |edge i|` (edge i from point i to the next; 0 for a degenerate edge).
+        inv_len: Vec<f64>,
         min: [f64; 2],
         max: [f64; 2],
     },
@@ -86,15 +90,23 @@ fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
     a[0] * b[1] - a[1] * b[0]
 }
 fn norm(a: [f64; 2]) -> f64 {
-    a[0].hypot(a[1])
+    // `sqrt` of the sum instead of `hypot`: within an ulp of it (no overflow at map scales),
+    // several times cheaper, and every margin carries [`SAFETY_M`] of slack.
+    dot(a, a).sqrt()
 }
 
 /// Distance from `p` to the segment a-b.
 fn point_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    point_segment2(p, a, b).sqrt()
+}
+
+/// Squared distance from `p` to the segment a-b.
+fn point_segment2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let ab = sub(b, a);
     let len2 = dot(ab, ab);
     let t = if len2 > 0.0 { (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    norm(sub(p, [a[0] + t * ab[0], a[1] + t * ab[1]]))
+    let d = sub(p, [a[0] + t * ab[0], a[1] + t * ab[1]]);
+    dot(d, d)
 }
 
 /// Whether the segments a-b and c-d meet (touching counts).
@@ -106,24 +118,22 @@ fn segments_meet(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
     (d1 * d2 <= 0.0) && (d3 * d4 <= 0.0)
 }
 
-/// Distance between the segments a-b and c-d (0 when they meet).
-fn segment_segment(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> f64 {
+/// Squared distance between the segments a-b and c-d (0 when they meet).
+fn segment_segment2(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> f64 {
     if segments_meet(a, b, c, d) {
         return 0.0;
     }
-    point_segment(a, c, d).min(point_segment(b, c, d)).min(point_segment(c, a, b)).min(point_segment(d, a, b))
+    point_segment2(a, c, d).min(point_segment2(b, c, d)).min(point_segment2(c, a, b)).min(point_segment2(d, a, b))
 }
 
 /// Inward distance of `q` from the edges of a counter-clockwise convex polygon: positive
 /// inside (the depth), negative outside.
-fn polygon_depth(points: &[[f64; 2]], q: [f64; 2]) -> f64 {
+fn polygon_depth(points: &[[f64; 2]], inv_len: &[f64], q: [f64; 2]) -> f64 {
     let mut depth = f64::INFINITY;
     for i in 0..points.len() {
         let (a, b) = (points[i], points[(i + 1) % points.len()]);
-        let e = sub(b, a);
-        let len = norm(e);
-        if len > 0.0 {
-            depth = depth.min(cross(e, sub(q, a)) / len);
+        if inv_len[i] > 0.0 {
+            depth = depth.min(cross(sub(b, a), sub(q, a)) * inv_len[i]);
         }
     }
     depth
@@ -164,7 +174,10 @@ impl<'w> SightCache<'w> {
         let Some(entry) = self.entries.get(target as usize).copied() else {
             return self.world.line_of_sight(origin, target_point);
         };
-        if entry.margin_m > 0.0 && norm(sub(origin, entry.origin)) < entry.margin_m {
+        // Squared distance against the squared margin: no square root per call; the margin
+        // (shrunk by [`SAFETY_M`]) absorbs the ulps either side.
+        let moved = sub(origin, entry.origin);
+        if entry.margin_m > 0.0 && dot(moved, moved) < entry.margin_m * entry.margin_m {
             self.hits += 1;
             return entry.visible;
         }
@@ -202,13 +215,15 @@ impl<'w> SightCache<'w> {
             }
             let d = match piece {
                 Piece::Circle { center, radius_m, .. } => point_segment(*center, a, b) - radius_m,
-                Piece::Polygon { points, .. } => {
-                    if polygon_depth(points, a) >= 0.0 {
+                Piece::Polygon { points, inv_len, .. } => {
+                    if polygon_depth(points, inv_len, a) >= 0.0 {
                         0.0
                     } else {
+                        // One square root per piece: the root of the least squared distance.
                         (0..points.len())
-                            .map(|i| segment_segment(a, b, points[i], points[(i + 1) % points.len()]))
+                            .map(|i| segment_segment2(a, b, points[i], points[(i + 1) % points.len()]))
                             .fold(f64::INFINITY, f64::min)
+                            .sqrt()
                     }
                 }
             };
@@ -220,8 +235,9 @@ impl<'w> SightCache<'w> {
         margin
     }
 
-    /// The deepest chord middle of the segment a-b inside a convex piece that does not hold
-    /// `b` (0 when none is found: then nothing is cached).
+    /// The largest origin motion that a chord middle of the segment a-b inside a convex piece
+    /// not holding `b` certifies (its depth over its parameter's distance from `b`, see the
+    /// module doc; 0 when none is found: then nothing is cached).
     fn hidden_margin(&self, a: [f64; 2], b: [f64; 2]) -> f64 {
         let mut best = 0.0f64;
         let d = sub(b, a);
@@ -278,17 +294,82 @@ impl<'w> SightCache<'w> {
             }
             let depth = |q: [f64; 2]| match piece {
                 Piece::Circle { center, radius_m, .. } => radius_m - norm(sub(q, *center)),
-                Piece::Polygon { points, .. } => polygon_depth(points, q),
+                Piece::Polygon { points, inv_len, .. } => polygon_depth(points, inv_len, q),
             };
             if depth(b) > -SAFETY_M {
                 // The target is inside or on this piece: the chord argument does not hold.
                 continue;
             }
             let tm = 0.5 * (t0 + t1);
-            best = best.max(depth([a[0] + tm * d[0], a[1] + tm * d[1]]));
+            // The point at parameter `tm` from the origin moves by `(1 - tm) delta` when the
+            // origin moves by `delta` (the target stays): its depth lasts `1 / (1 - tm)` times
+            // longer. [`SAFETY_M`] comes off the depth before the division, so that the
+            // rounding of the quotient stays inside the slack.
+            let from_target = 1.0 - tm;
+            let q = [a[0] + tm * d[0], a[1] + tm * d[1]];
+            let r = depth(q) - SAFETY_M;
+            if r > 0.0 && from_target > 0.0 {
+                best = best.max(r / from_target);
+            }
+            if let Piece::Polygon { points, inv_len, .. } = piece {
+                best = best.max(shadow_margin(points, inv_len, q, r, a, b));
+            }
         }
         best
     }
+}
+
+/// How far the origin `a` may move while the segment to the target `b` still crosses the
+/// half-size copy `Q = q + (P - q) / 2` of the convex polygon `P` about its chord middle `q`
+/// (depth `r` in `P`, `b` outside `P`); 0 when this does not certify more.
+///
+/// Every point of `Q` is at least `r / 2` deep in `P` (depth is concave and `q` is `r` deep),
+/// so a segment to `b` through `Q` has a chord of at least `r / 2` in `P` before it leaves
+/// towards `b`: hidden. The origins whose segment to `b` meets `Q` are the points of the cone
+/// from `b` over `Q` that lie beyond `Q`; `a` is one (its segment passes `q`), and so is every
+/// point closer to `a` than both sides of the cone and than `Q` itself (to leave that region
+/// a path must cross a side or pass through `Q`). Behind a long wall the sides are far: the
+/// answer lasts for metres where the chord depth alone gives half the wall's thickness.
+fn shadow_margin(points: &[[f64; 2]], inv_len: &[f64], q: [f64; 2], r: f64, a: [f64; 2], b: [f64; 2]) -> f64 {
+    // r (already less SAFETY_M) / 2 must stay far above the world's boundary tolerance.
+    if !(r > 4.0 * SAFETY_M) || points.len() < 3 {
+        return 0.0;
+    }
+    let half = |v: [f64; 2]| [0.5 * (v[0] + q[0]), 0.5 * (v[1] + q[1])];
+    let n = points.len();
+    // `a` outside Q: its distance to Q is the least distance to Q's edges.
+    let mut outside = false;
+    let mut to_q = f64::INFINITY;
+    for i in 0..n {
+        let (u, v) = (half(points[i]), half(points[(i + 1) % n]));
+        if inv_len[i] > 0.0 && cross(sub(v, u), sub(a, u)) < 0.0 {
+            outside = true;
+        }
+        to_q = to_q.min(point_segment2(a, u, v));
+    }
+    if !outside {
+        return 0.0;
+    }
+    // The sides of the cone: the lines from b through Q's vertices of extreme angle seen from
+    // b, measured from the direction of q (Q spans less than pi from b, q inside it).
+    let axis = sub(q, b);
+    let (mut lo, mut hi) = ((f64::INFINITY, [0.0; 2]), (f64::NEG_INFINITY, [0.0; 2]));
+    for &v in points {
+        let w = sub(half(v), b);
+        let angle = cross(axis, w).atan2(dot(axis, w));
+        if angle < lo.0 {
+            lo = (angle, w);
+        }
+        if angle > hi.0 {
+            hi = (angle, w);
+        }
+    }
+    let to_line = |w: [f64; 2]| {
+        let len = norm(w);
+        if len > 0.0 { cross(w, sub(a, b)).abs() / len } else { 0.0 }
+    };
+    let margin = to_q.sqrt().min(to_line(lo.1)).min(to_line(hi.1));
+    if margin.is_finite() { margin } else { 0.0 }
 }
 
 fn polygon(points: Vec<[f64; 2]>) -> Piece {
@@ -298,7 +379,13 @@ fn polygon(points: Vec<[f64; 2]>) -> Piece {
         min = [min[0].min(p[0]), min[1].min(p[1])];
         max = [max[0].max(p[0]), max[1].max(p[1])];
     }
-    Piece::Polygon { points, min, max }
+    let inv_len = (0..points.len())
+        .map(|i| {
+            let len = norm(sub(points[(i + 1) % points.len()], points[i]));
+            if len > 0.0 { 1.0 / len } else { 0.0 }
+        })
+        .collect();
+    Piece::Polygon { points, inv_len, min, max }
 }
 
 #[cfg(test)]
@@ -322,11 +409,18 @@ mod tests {
             let mut p = draw(&mut rng);
             let mut heading: f64 = 0.0;
             let (mut agree, mut total) = (0usize, 0usize);
-            for _ in 0..20_000 {
+            for step in 0..20_000 {
                 heading += rng.random_range(-0.05..0.05);
+                // Mostly 1 cm steps, every fourth one up to 10 cm and every 64th up to 1.5 m
+                // (shadow margins last metres): margins are crossed by small and large moves.
+                let len = match step % 64 {
+                    63 => rng.random_range(0.0..1.5),
+                    s if s % 4 == 3 => rng.random_range(0.0..0.1),
+                    _ => 0.01,
+                };
                 p = [
-                    (p[0] + 0.01 * heading.cos()).clamp(b.min[0], b.max[0]),
-                    (p[1] + 0.01 * heading.sin()).clamp(b.min[1], b.max[1]),
+                    (p[0] + len * heading.cos()).clamp(b.min[0], b.max[0]),
+                    (p[1] + len * heading.sin()).clamp(b.min[1], b.max[1]),
                 ];
                 for (i, &t) in targets.iter().enumerate() {
                     total += 1;
