@@ -18,7 +18,7 @@ use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
 
-use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group};
 use locus_engine::{NullSink, RobotConfig, SimTime, Simulation};
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::{Body, Drive, Pose, Unicycle};
@@ -161,4 +161,28 @@ fn bench_fleet(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench_fleet);
-criterion_main!(benches);
+
+/// `LOCUS_FLEET_SPAN=<n>,<threads>,<seconds>` runs that fleet (warm-up included) for the
+/// simulated seconds once and exits instead of benchmarking: a fixed workload for
+/// instruction and cache-miss counts (`valgrind --tool=cachegrind`), which a shared machine's
+/// load does not move, where criterion's timings do.
+fn main() {
+    if let Ok(spec) = std::env::var("LOCUS_FLEET_SPAN") {
+        let parts: Vec<&str> = spec.split(',').collect();
+        let [n, threads, seconds] = parts[..] else {
+            panic!("LOCUS_FLEET_SPAN is <n>,<threads>,<seconds>, not {spec:?}");
+        };
+        let parse = |s: &str| s.trim().parse::<u64>().unwrap_or_else(|_| panic!("not a count: {s:?}"));
+        let mut sim = fleet(parse(n) as usize, parse(threads) as usize);
+        let until = SimTime(sim.now().as_nanos() + parse(seconds) * 1_000_000_000);
+        let started = std::time::Instant::now();
+        let report = sim.run_until(until, 0, &mut NullSink).expect("fleet runs");
+        let wall_s = started.elapsed().as_secs_f64();
+        // The end pose of robot 0 and the event count, so two builds' runs can be compared,
+        // and the wall time of the span alone (the build and warm-up excluded).
+        println!("events {} pose0 {:?} span_wall_s {wall_s:.3}", report.events, sim.true_pose(0));
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -11,7 +11,7 @@
 //! odometry model (an exact arc per sample) and the ground truth then agree up to rounding,
 //! and any estimation error comes from the modelled noise, not from integration error.
 
-use crate::sim::parallel::for_each_chunk;
+use crate::sim::parallel::for_each_chunk_zip;
 use locus_worlds::StaticShape;
 use locus_worlds::{Pose, World, wrap_angle};
 use rapier2d_f64::prelude::*;
@@ -34,14 +34,36 @@ pub struct Physics {
     events: ContactCollector,
     /// Threads for the per-robot passes (1 = none).
     threads: usize,
-    /// Every robot's rapier heading, `rotation().angle()`, since the last step (or its
-    /// insertion): bodies move only in [`Physics::step`], which refreshes it, so the command
-    /// and the pose read it instead of each taking the arctangent again.
-    angles_rad: Vec<f64>,
+    /// Every robot's rapier heading, `rotation().angle()`, and its pose since the last step
+    /// (or its insertion): bodies move only in [`Physics::step`], which refreshes both in one
+    /// (parallel) pass over the bodies, so the command and the poses read them instead of
+    /// each taking the arctangent again and visiting the body arena once more, serially.
+    truth: Vec<BodyTruth>,
+    /// The robots' collision shapes by radius (bits): robots of one radius share one ball, so
+    /// the per-tick AABB refresh of every collider reads one shape instead of one heap
+    /// allocation per robot (the same ball, so the same numbers).
+    shapes: Vec<(u64, SharedShape)>,
     /// Scratch of [`Physics::command_all`]: each robot's velocity (linear, angular) and the
     /// chord factor of that angular velocity (reused while it stays the same, as a figure
     /// eight's does for a whole lobe: it costs a sine).
     velocities: Vec<(Vector, f64, f64)>,
+}
+
+/// A robot body's state as the last step left it (see [`Physics::step`]).
+#[derive(Clone, Copy, Debug)]
+struct BodyTruth {
+    /// rapier's heading, unwrapped as `rotation().angle()` gives it.
+    angle_rad: f64,
+    /// The pose: the body's translation and the wrapped heading.
+    pose: Pose,
+}
+
+impl BodyTruth {
+    fn of(body: &RigidBody) -> Self {
+        let t = body.translation();
+        let angle_rad = body.rotation().angle();
+        Self { angle_rad, pose: Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(angle_rad) } }
+    }
 }
 
 /// A contact that started during the last step.
@@ -125,7 +147,8 @@ impl Physics {
             dt_s,
             events: ContactCollector::default(),
             threads: 1,
-            angles_rad: Vec::new(),
+            truth: Vec::new(),
+            shapes: Vec::new(),
             velocities: Vec::new(),
         }
     }
@@ -146,7 +169,15 @@ impl Physics {
             .user_data(index as u128)
             .build();
         let groups = InteractionGroups::new(ROBOT_GROUP, ROBOT_GROUP | STATIC_GROUP, InteractionTestMode::And);
-        let collider = ColliderBuilder::ball(radius_m)
+        let shape = match self.shapes.iter().find(|(bits, _)| *bits == radius_m.to_bits()) {
+            Some((_, shape)) => shape.clone(),
+            None => {
+                let shape = SharedShape::ball(radius_m);
+                self.shapes.push((radius_m.to_bits(), shape.clone()));
+                shape
+            }
+        };
+        let collider = ColliderBuilder::new(shape)
             .collision_groups(groups)
             .friction(0.0)
             .restitution(0.0)
@@ -154,10 +185,13 @@ impl Physics {
             .user_data(index as u128)
             .build();
         let h = self.world.bodies.insert(body);
+        // Robots are the only bodies and are never removed, so the body arena holds robot i
+        // at slot i and iterating it visits the robots in index order (the passes rely on it).
+        assert_eq!(h.into_raw_parts().0 as usize, index, "robot bodies fill the arena in order");
         let c = self.world.colliders.insert_with_parent(collider, h, &mut self.world.bodies);
         self.robots.push(h);
         self.robot_colliders.push(c);
-        self.angles_rad.push(self.world.bodies[h].rotation().angle());
+        self.truth.push(BodyTruth::of(&self.world.bodies[h]));
         self.velocities.push((Vector::ZERO, 0.0, Self::chord_factor(0.0, self.dt_s)));
         index
     }
@@ -169,8 +203,7 @@ impl Physics {
 
     /// The current pose of robot `i` (ground truth).
     pub fn pose(&self, i: usize) -> Pose {
-        let t = self.world.bodies[self.robots[i]].translation();
-        Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(self.angles_rad[i]) }
+        self.truth[i].pose
     }
 
     /// The linear velocity that moves a body at rapier heading `theta_rad` along the exact
@@ -196,18 +229,25 @@ impl Physics {
 
     /// Sets robot `i`'s velocity for the next tick from its command.
     pub fn command(&mut self, i: usize, v_mps: f64, omega_radps: f64) {
-        let linvel = Self::arc_velocity(self.angles_rad[i], v_mps, omega_radps, self.dt_s);
+        let linvel = Self::arc_velocity(self.truth[i].angle_rad, v_mps, omega_radps, self.dt_s);
         let b = &mut self.world.bodies[self.robots[i]];
         b.set_linvel(linvel, true);
         b.set_angvel(omega_radps, true);
     }
 
     /// [`Physics::command`] for every robot, `command(i)` giving robot `i`'s `(v, omega)`:
-    /// the velocities computed in parallel, then handed to rapier in index order.
+    /// the velocities computed and set in parallel.
+    ///
+    /// The bodies are taken from one walk of the arena (in robot order, see
+    /// [`Physics::add_robot`]), which puts every body in rapier's modified set in index order
+    /// exactly as indexing them one by one did; each body is then set by whichever thread has
+    /// its chunk, and a body's values depend on nothing else.
     pub fn command_all(&mut self, command: impl Fn(usize) -> (f64, f64) + Sync) {
-        let (angles, dt_s) = (&self.angles_rad, self.dt_s);
-        for_each_chunk(&mut self.velocities, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, |chunk, offset| {
-            for (k, out) in chunk.iter_mut().enumerate() {
+        let (truth, dt_s) = (&self.truth, self.dt_s);
+        let mut bodies: Vec<&mut RigidBody> = self.world.bodies.iter_mut().map(|(_, b)| b).collect();
+        debug_assert_eq!(bodies.len(), self.velocities.len());
+        let pass = |chunk: &mut [&mut RigidBody], velocities: &mut [(Vector, f64, f64)], offset: usize| {
+            for (k, (body, out)) in chunk.iter_mut().zip(velocities).enumerate() {
                 let i = offset + k;
                 let (v_mps, omega_radps) = command(i);
                 // The same bits in, the same chord factor out.
@@ -216,27 +256,29 @@ impl Physics {
                 } else {
                     Self::chord_factor(omega_radps, dt_s)
                 };
-                *out = (Self::arc_velocity_with(angles[i], v_mps, omega_radps, dt_s, chord), omega_radps, chord);
+                let linvel = Self::arc_velocity_with(truth[i].angle_rad, v_mps, omega_radps, dt_s, chord);
+                *out = (linvel, omega_radps, chord);
+                body.set_linvel(linvel, true);
+                body.set_angvel(omega_radps, true);
             }
             None::<()>
-        });
-        for (&h, &(linvel, omega_radps, _)) in self.robots.iter().zip(&self.velocities) {
-            let b = &mut self.world.bodies[h];
-            b.set_linvel(linvel, true);
-            b.set_angvel(omega_radps, true);
-        }
+        };
+        for_each_chunk_zip(&mut bodies, &mut self.velocities, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, pass);
     }
 
     /// Advances one tick; returns the contacts that started during it.
     pub fn step(&mut self) -> Vec<Contact> {
         self.world.step_with_events(&(), &self.events);
-        let (bodies, robots) = (&self.world.bodies, &self.robots);
-        for_each_chunk(&mut self.angles_rad, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, |chunk, offset| {
-            for (k, angle) in chunk.iter_mut().enumerate() {
-                *angle = bodies[robots[offset + k]].rotation().angle();
+        // One walk of the arena (robot order, see `add_robot`), the heading and pose in parallel.
+        let mut bodies: Vec<&RigidBody> = self.world.bodies.iter().map(|(_, b)| b).collect();
+        debug_assert_eq!(bodies.len(), self.truth.len());
+        let pass = |chunk: &mut [&RigidBody], truth: &mut [BodyTruth], _offset: usize| {
+            for (body, out) in chunk.iter().zip(truth) {
+                *out = BodyTruth::of(body);
             }
             None::<()>
-        });
+        };
+        for_each_chunk_zip(&mut bodies, &mut self.truth, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, pass);
         let mut started = self.events.started.lock().unwrap_or_else(|e| e.into_inner());
         let mut out = Vec::with_capacity(started.len());
         for (a, b) in started.drain(..) {
@@ -260,7 +302,7 @@ impl Physics {
     /// pose is not finite or rapier quarantined a body for being non-finite.
     pub fn poses_into(&self, out: &mut Vec<Pose>) -> bool {
         out.clear();
-        out.extend((0..self.robots.len()).map(|i| self.pose(i)));
+        out.extend(self.truth.iter().map(|t| t.pose));
         out.iter().all(Pose::is_finite) && self.world.quarantine().is_empty()
     }
 }

@@ -138,7 +138,6 @@ impl Simulation {
             drive
                 .plan_within(&turn)
                 .map_err(|e| EngineError::Config { field: format!("robots[{index}].drive"), message: e.to_string() })?;
-            physics.add_robot(&rc.start, radius_m);
             let entity = rc.noise_entity.unwrap_or(index as u64);
             let mut init_rng = stream_for(cfg.seed, cfg.run, entity, "initial_estimate");
             let err = sample_gaussian3(&rc.initial_covariance, &mut init_rng).ok_or_else(|| EngineError::Config {
@@ -180,6 +179,13 @@ impl Simulation {
                 estimators: core.labels().to_vec(),
             });
             cores.push(core);
+        }
+        // The bodies go in only now, one after another: their small heap blocks (rapier's
+        // per-body collider lists) then lie together instead of between each robot's other
+        // allocations, and the physics passes that walk every body every tick miss the cache
+        // less (measured; the bodies, handles and results are the same).
+        for rc in &robots {
+            physics.add_robot(&rc.start, rc.body.radius_m());
         }
         let setups: Vec<RobotSetup<'_>> = robots
             .iter()
