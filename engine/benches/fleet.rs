@@ -178,9 +178,24 @@ fn main() {
         let started = std::time::Instant::now();
         let report = sim.run_until(until, 0, &mut NullSink).expect("fleet runs");
         let wall_s = started.elapsed().as_secs_f64();
-        // The end pose of robot 0 and the event count, so two builds' runs can be compared,
-        // and the wall time of the span alone (the build and warm-up excluded).
-        println!("events {} pose0 {:?} span_wall_s {wall_s:.3}", report.events, sim.true_pose(0));
+        // The event count and an FNV-1a hash of every robot's true pose and beliefs, so two
+        // builds' (or thread counts') runs can be compared, and the wall time of the span
+        // alone (the build and warm-up excluded).
+        let mut hash = 0xcbf2_9ce4_8422_2325_u64;
+        let mut mix = |x: f64| {
+            for byte in x.to_bits().to_le_bytes() {
+                hash = (hash ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for i in 0..sim.robot_infos().len() {
+            let p = sim.true_pose(i);
+            [p.x_m, p.y_m, p.theta_rad].into_iter().for_each(&mut mix);
+            for e in sim.estimates(i) {
+                [e.pose.x_m, e.pose.y_m, e.pose.theta_rad].into_iter().for_each(&mut mix);
+                e.covariance.iter().copied().for_each(&mut mix);
+            }
+        }
+        println!("events {} state_fnv {hash:016x} span_wall_s {wall_s:.3}", report.events);
         return;
     }
     benches();

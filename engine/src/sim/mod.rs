@@ -22,13 +22,30 @@ use crate::rng::stream_for;
 use crate::telemetry::{EventKind, EventMask, Interests, RobotInfo, RobotSample, SimEvent, Sink};
 use crate::time::SimTime;
 use config::{EngineError, RobotConfig, RunReport, SimConfig, SimulationBuilder};
+use locus_robots::Drive;
 use locus_robots::drives::ControlInput;
 use locus_worlds::{Pose, World};
-use parallel::{MIN_ROBOTS_PER_THREAD_CONTROL, MIN_ROBOTS_PER_THREAD_ODOMETRY, for_each_chunk};
+use parallel::{MIN_ROBOTS_PER_THREAD_CONTROL, MIN_ROBOTS_PER_THREAD_ODOMETRY, alongside, for_each_chunk};
 use robot::{EstimatorFailure, RobotCore, RobotParts};
 use start::{StartGrid, sample_gaussian3};
 use std::collections::BTreeSet;
 use std::sync::Arc;
+
+/// Robots below which a run does not defer its predicts beside the physics step (see
+/// [`Simulation::may_defer_predicts`]): the dispatch costs ~10-50 us a tick, against ~0.4 us
+/// of predicts and ~0.4 us of physics per robot.
+const MIN_ROBOTS_DEFERRED_PREDICTS: usize = 256;
+
+/// Runs the pending predicts of a chunk of robots (`offset` the first one's index); the
+/// failure of the lowest index, with its sample time.
+fn run_pending_predicts(chunk: &mut [RobotCore], offset: usize) -> Option<(usize, SimTime, EstimatorFailure)> {
+    for (k, r) in chunk.iter_mut().enumerate() {
+        if let Err((t, f)) = r.run_pending_predict() {
+            return Some((offset + k, t, f));
+        }
+    }
+    None
+}
 
 /// The events of the core queue: the core's own, and each process's wrapped.
 #[derive(Clone, Copy, Debug)]
@@ -72,6 +89,11 @@ pub struct Simulation {
     contacts: Vec<u64>,
     /// Per robot: the collision-stop faults that concern it.
     stops: Vec<Vec<usize>>,
+    /// The encoder samples leave their estimator predicts to run beside the next physics
+    /// step (decided when the run begins; see [`Simulation::may_defer_predicts`]).
+    defer_predicts: bool,
+    /// Some robots' predicts are pending (see [`Simulation::flush_predicts`]).
+    predicts_pending: bool,
     started: bool,
     ended: bool,
 }
@@ -217,6 +239,8 @@ impl Simulation {
             now: SimTime::ZERO,
             events: 0,
             physics_ticks: 0,
+            defer_predicts: false,
+            predicts_pending: false,
             started: false,
             ended: false,
         };
@@ -311,6 +335,7 @@ impl Simulation {
             for r in &mut self.robots {
                 r.report_numerics = self.report_numerics;
             }
+            self.defer_predicts = self.may_defer_predicts();
             // Fault boundaries are telemetry only (each fault checks its window where it
             // acts), so they are queued only for a sink that wants them.
             if self.interests.wants(EventMask::FAULT_STARTED.union(EventMask::FAULT_ENDED)) {
@@ -343,7 +368,41 @@ impl Simulation {
             self.events += 1;
             self.handle(ev, run_index, sink)?;
         }
+        // Whoever looks at the simulation next sees every estimator at `now`.
+        self.flush_predicts()?;
         Ok(self.report())
+    }
+
+    /// Whether the encoder samples may leave their estimator predicts to run on the workers
+    /// beside the next physics step: the predicts depend only on the readings, the step only
+    /// on the commands, so both give the same bits in either order. That needs a second
+    /// thread, enough robots to pay for it, and nothing that reads an estimator between a
+    /// sample and the next step other than the points that flush the predicts first (the
+    /// log, a drive finishing, the end): no processes (their fusions and triggers read the
+    /// estimators at the sample), no faults, no numerics events (sent at the sample), and
+    /// no authority drive (its controller reads the first estimator).
+    fn may_defer_predicts(&self) -> bool {
+        let p = &self.processes;
+        self.cfg.threads >= 2
+            && self.robots.len() >= MIN_ROBOTS_DEFERRED_PREDICTS
+            && p.camera.is_none()
+            && p.uwb.is_none()
+            && p.rfid.is_none()
+            && self.cfg.faults.faults.is_empty()
+            && !self.report_numerics
+            && self.robots.iter().all(|r| !matches!(r.drive, Drive::Authority(_)))
+    }
+
+    /// Runs every pending estimator predict (in parallel chunks); a failure is reported for
+    /// the lowest robot index at the time of its sample, as the encoder pass reports it.
+    fn flush_predicts(&mut self) -> Result<(), EngineError> {
+        if !std::mem::take(&mut self.predicts_pending) {
+            return Ok(());
+        }
+        match for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_ODOMETRY, run_pending_predicts) {
+            Some((i, t, f)) => Err(estimator_error(&self.robots[i], t, f)),
+            None => Ok(()),
+        }
     }
 
     fn report(&self) -> RunReport {
@@ -402,7 +461,18 @@ impl Simulation {
                         None => (robots[i].command.v_mps, robots[i].command.omega_radps),
                     });
                 }
-                let contacts = self.physics.step();
+                let contacts = if std::mem::take(&mut self.predicts_pending) {
+                    // The last encoder sample's predicts on the workers, the step here.
+                    let physics = &mut self.physics;
+                    let (contacts, failure) =
+                        alongside(|| physics.step(), &mut self.robots, self.cfg.threads, run_pending_predicts);
+                    if let Some((i, t, f)) = failure {
+                        return Err(estimator_error(&self.robots[i], t, f));
+                    }
+                    contacts
+                } else {
+                    self.physics.step()
+                };
                 self.physics_ticks += 1;
                 if !self.physics.poses_into(&mut self.poses) {
                     return Err(EngineError::Physics { time: t });
@@ -414,7 +484,13 @@ impl Simulation {
                 self.queue.push(t.plus_nanos(self.cfg.physics_tick_ns), Phase::Physics, Ev::Physics);
             }
             Ev::Odometry { period_ns } => {
-                self.odometry(period_ns)?;
+                self.flush_predicts()?;
+                if self.defer_predicts {
+                    self.odometry_deferred(period_ns);
+                    self.predicts_pending = true;
+                } else {
+                    self.odometry(period_ns)?;
+                }
                 let mut pass = EncoderPass {
                     now: t,
                     period_ns,
@@ -436,6 +512,10 @@ impl Simulation {
             }
             Ev::Control { period_ns } => {
                 let newly_finished = self.control(period_ns);
+                if !newly_finished.is_empty() || self.cfg.stop_when_drives_finish {
+                    // What follows may report or end the run: after any predict failure.
+                    self.flush_predicts()?;
+                }
                 for robot in newly_finished {
                     self.emit(sink, robot, EventKind::DriveFinished);
                 }
@@ -447,18 +527,22 @@ impl Simulation {
                 self.queue.push(t.plus_nanos(period_ns), Phase::Control, Ev::Control { period_ns });
             }
             Ev::Log => {
+                self.flush_predicts()?;
                 self.log(sink);
                 self.queue.push(t.plus_nanos(self.cfg.log_period_ns), Phase::Log, Ev::Log);
             }
             Ev::End => {
+                self.flush_predicts()?;
                 // Phase::End sorts after Phase::Log: a sample due at the end time was taken.
                 self.end(run_index, sink);
             }
             Ev::Process(e) => {
+                self.flush_predicts()?;
                 let (processes, mut core) = self.core_refs(sink);
                 processes.handle(e, &mut core)?;
             }
             Ev::Fault { index, started } => {
+                self.flush_predicts()?;
                 let f = &self.cfg.faults.faults[index];
                 let region = match &f.kind {
                     FaultKind::SlipZone { polygon, .. } => polygon.clone(),
@@ -529,6 +613,22 @@ impl Simulation {
             Some((i, f)) => Err(estimator_error(&self.robots[i], t, f)),
             None => Ok(()),
         }
+    }
+
+    /// [`Simulation::odometry`] with the predicts left pending (see
+    /// [`Simulation::may_defer_predicts`]): only the encoder readings, in parallel chunks.
+    fn odometry_deferred(&mut self, period_ns: u64) {
+        let t = self.now;
+        let poses = &self.poses;
+        let work = |chunk: &mut [RobotCore], offset: usize| -> Option<()> {
+            for (k, r) in chunk.iter_mut().enumerate() {
+                if r.odometry_period_ns == period_ns {
+                    r.encoder_sample_deferred(poses[offset + k], t);
+                }
+            }
+            None
+        };
+        for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_CONTROL, work);
     }
 
     /// Drive controllers for every robot with this period (split over threads like the

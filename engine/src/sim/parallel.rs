@@ -60,6 +60,36 @@ pub(crate) fn for_each_chunk_zip<A: Send, B: Send, R: Send>(
     })
 }
 
+/// Runs `main()` on the calling thread while `work(chunk, offset)` runs over `threads - 1`
+/// contiguous chunks of `items` on the workers (for work independent of `main`'s, such as the
+/// estimator predicts beside the physics step); returns `main`'s result and the failure of the
+/// lowest index. The chunks depend only on `threads` and `items.len()`; when the workers are
+/// busy with another dispatch, `main` and then every chunk run here, with the same outcome.
+pub(crate) fn alongside<T: Send, M: Send, R: Send>(
+    main: impl FnOnce() -> M + Send,
+    items: &mut [T],
+    threads: usize,
+    work: impl Fn(&mut [T], usize) -> Option<R> + Sync,
+) -> (M, Option<R>) {
+    let side = threads.saturating_sub(1).clamp(1, items.len().max(1));
+    let chunk = items.len().div_ceil(side).max(1);
+    let main = Mutex::new(Some(main));
+    let main_result = Mutex::new(None);
+    let slots: Vec<Mutex<Option<&mut [T]>>> = items.chunks_mut(chunk).map(|s| Mutex::new(Some(s))).collect();
+    let failure = run_chunks(1 + slots.len(), &|c| {
+        if c == 0 {
+            let f = lock(&main).take().expect("main runs once");
+            *lock(&main_result) = Some(f());
+            None
+        } else {
+            let slice = lock(&slots[c - 1]).take().expect("each chunk runs once");
+            work(slice, (c - 1) * chunk)
+        }
+    });
+    let main_result = main_result.into_inner().unwrap_or_else(|e| e.into_inner());
+    (main_result.expect("main ran"), failure)
+}
+
 /// A lock that a panic elsewhere does not poison for us (the data is a slice or a result).
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())

@@ -97,6 +97,9 @@ pub struct RobotCore {
     pub(crate) numerics_events: Vec<EventKind>,
     /// Its index in the simulation.
     pub(crate) index: usize,
+    /// An encoder sample whose estimator predicts have not run yet (see
+    /// [`RobotCore::encoder_sample_deferred`]).
+    pending_predict: Option<PendingPredict>,
     /// The run's faults (shared by every robot and process).
     faults: Arc<FaultPlan>,
     /// The slip zones that concern this robot, as `(fault index, bounding-box diagonal m)`.
@@ -104,6 +107,14 @@ pub struct RobotCore {
     /// Per fault of the run: its effects on this robot so far (see
     /// [`crate::faults::FaultKind::effect`]); empty without faults.
     pub(crate) fault_effects: Vec<u64>,
+}
+
+/// An encoder reading taken, its predicts not run yet: the body that predicts (a slip zone's
+/// told body, or `None` for the robot's own) and the sample time, for the error.
+struct PendingPredict {
+    reading: OdometryInput,
+    told_body: Option<Body>,
+    t: SimTime,
 }
 
 /// What a robot is built from (see [`crate::RobotConfig`]).
@@ -150,6 +161,7 @@ impl RobotCore {
             last_odometry_pose: p.start,
             last_odometry_time: SimTime::ZERO,
             last_encoder_reading: None,
+            pending_predict: None,
             odometry_period_ns: p.odometry_period_ns,
             control_period_ns: p.control_period_ns,
             command: Command { v_mps: 0.0, omega_radps: 0.0 },
@@ -216,6 +228,16 @@ impl RobotCore {
     /// One encoder sample at `t` with the body at `pose`: the true motion since the last
     /// sample read through the noisy encoder model predicts every estimator.
     fn odometry_step(&mut self, pose: Pose, t: SimTime) -> Result<OdometryInput, EstimatorFailure> {
+        let (reading, told_body) = self.read_encoders(pose, t);
+        self.predict(&reading, told_body.as_ref())?;
+        self.last_odometry_pose = pose;
+        self.last_odometry_time = t;
+        Ok(reading)
+    }
+
+    /// The encoders' reading at `t` of the true motion since the last sample (ending at
+    /// `pose`), and the body a told slip zone has the estimators predict with instead.
+    fn read_encoders(&mut self, pose: Pose, t: SimTime) -> (OdometryInput, Option<Body>) {
         let dt_s = (t.0 - self.last_odometry_time.0) as f64 / 1e9;
         let mut truth = self.body.true_input(&self.last_odometry_pose, &pose, dt_s);
         // Inside a slip zone (the body's position at the end of the interval decides; the
@@ -236,12 +258,40 @@ impl RobotCore {
             }
         }
         let reading = self.body.sample_reading(&truth, &mut self.odometry_rng);
-        let body = told_body.as_ref().unwrap_or(&self.body);
+        (reading, told_body)
+    }
+
+    /// Predicts every estimator with `reading` (through `told_body` when given).
+    fn predict(&mut self, reading: &OdometryInput, told_body: Option<&Body>) -> Result<(), EstimatorFailure> {
+        let body = told_body.unwrap_or(&self.body);
         let events = self.report_numerics.then_some(&mut self.numerics_events);
-        step_all(&mut self.estimators, &mut self.rejected_steps, &self.labels, events, |e| e.predict(body, &reading))?;
+        step_all(&mut self.estimators, &mut self.rejected_steps, &self.labels, events, |e| e.predict(body, reading))
+    }
+
+    /// [`RobotCore::encoder_sample`] with the estimator predicts left for
+    /// [`RobotCore::run_pending_predict`]: the reading is taken now (it depends only on the
+    /// truth and the odometry stream), the predicts, which depend only on the reading, can
+    /// then run while the physics steps. Only for runs where nothing reads an estimator in
+    /// between (the simulation decides; see `Simulation::defer_predicts`).
+    pub(crate) fn encoder_sample_deferred(&mut self, pose: Pose, t: SimTime) {
+        debug_assert!(self.pending_predict.is_none(), "predicts run before the next sample");
+        if self.last_odometry_time == t && t != SimTime::ZERO {
+            return;
+        }
+        let (reading, told_body) = self.read_encoders(pose, t);
         self.last_odometry_pose = pose;
         self.last_odometry_time = t;
-        Ok(reading)
+        self.last_encoder_reading = Some(reading);
+        self.pending_predict = Some(PendingPredict { reading, told_body, t });
+    }
+
+    /// Runs the predicts of a deferred encoder sample, if one is pending; a failure comes
+    /// with the time of its sample.
+    pub(crate) fn run_pending_predict(&mut self) -> Result<(), (SimTime, EstimatorFailure)> {
+        match self.pending_predict.take() {
+            Some(p) => self.predict(&p.reading, p.told_body.as_ref()).map_err(|f| (p.t, f)),
+            None => Ok(()),
+        }
     }
 
     /// The scheduled encoder sample at `t`. When a fusion at this very instant already
@@ -506,6 +556,27 @@ mod tests {
         // predict with it (the NBE) fails.
         let (label, _) = r.encoder_sample(Pose::new(f64::NAN, 0.0, 0.0), SimTime(20 * MS)).unwrap_err();
         assert_eq!(label, "nbe");
+    }
+
+    #[test]
+    fn a_deferred_encoder_sample_predicts_as_the_immediate_one_and_fails_alike() {
+        let (mut now, mut later) = (core(), core());
+        for k in 1..=3 {
+            let t = SimTime(k * 10 * MS);
+            let reading = now.encoder_sample(along_x(10 * k), t).unwrap();
+            later.encoder_sample_deferred(along_x(10 * k), t);
+            assert_eq!(later.last_encoder_reading(), reading);
+            later.run_pending_predict().unwrap();
+            assert_eq!(format!("{:?}", now.snapshot()), format!("{:?}", later.snapshot()), "bitwise the same beliefs");
+        }
+        // Nothing pending: nothing to run.
+        later.run_pending_predict().unwrap();
+        // A non-finite truth: the same estimator fails, reported at its sample's time.
+        let t = SimTime(40 * MS);
+        let (label, _) = now.encoder_sample(Pose::new(f64::NAN, 0.0, 0.0), t).unwrap_err();
+        later.encoder_sample_deferred(Pose::new(f64::NAN, 0.0, 0.0), t);
+        let (at, (deferred_label, _)) = later.run_pending_predict().unwrap_err();
+        assert_eq!((at, deferred_label), (t, label));
     }
 
     /// Records what it is sent.

@@ -321,6 +321,52 @@ fn thread_counts_do_not_change_a_run_split_into_chunks() {
     assert!(one.fingerprint() == four.fingerprint(), "bitwise the same calls in the same order");
 }
 
+/// `n` robots much as in [`fleet`] (but 2 mm apart) without sensors (so nothing reads an estimator between an
+/// encoder sample and the next physics step), logged every 50 ms and some driving straight
+/// lines that end mid-run, over 230 ms, into a sink that wants `wants`; returns its calls and
+/// whether the predicts were deferred beside the physics step.
+fn fleet_without_sensors(n: usize, threads: usize, wants: Interests) -> (Recorder, bool) {
+    let world = arena(20.0, 10.0);
+    let robots = (0..n)
+        .map(|i| {
+            // 2 mm apart: neighbours heading at each other touch within the run.
+            let start = Pose::new(-19.5 + (i % 128) as f64 * 0.202, -9.5 + (i / 128) as f64 * 0.202, 0.3 * i as f64);
+            let drive = if i % 7 == 0 {
+                Drive::straight(&start, 0.1, Some(0.012)).unwrap()
+            } else {
+                Drive::circle(&start, 0.25, 0.1, i % 2 == 0).unwrap()
+            };
+            let mut r = robot(&format!("r{i}"), start, drive, 0.004);
+            r.body = unicycle(0.004, 0.2);
+            r
+        })
+        .collect();
+    let config = SimConfig { threads, seed: 11, log_period_ns: 50 * MS, ..cfg(230 * MS) };
+    let mut s = sim(&world, robots, config);
+    let mut rec = Recorder::new(wants);
+    s.run(0, &mut rec).unwrap();
+    (rec, s.defer_predicts)
+}
+
+#[test]
+fn predicts_deferred_beside_the_physics_step_give_the_serial_run() {
+    let n = 2 * MIN_ROBOTS_DEFERRED_PREDICTS;
+    let wants = Interests { planned_paths: false, events: EventMask::CONTACT.union(EventMask::DRIVE_FINISHED) };
+    let (one, deferred_one) = fleet_without_sensors(n, 1, wants);
+    assert!(!deferred_one, "one thread has nothing to overlap");
+    let finished = one.events().filter(|(_, e)| matches!(e.kind, EventKind::DriveFinished)).count();
+    assert!(finished > 0, "some drives finish mid-run (a flush point)");
+    assert!(one.events().any(|(_, e)| matches!(e.kind, EventKind::Contact { .. })), "neighbours touch");
+    for threads in [2, 3] {
+        let (many, deferred) = fleet_without_sensors(n, threads, wants);
+        assert!(deferred, "{threads} threads defer the predicts");
+        assert!(one.fingerprint() == many.fingerprint(), "{threads} threads: bitwise the same calls in the same order");
+    }
+    // Numerics events are sent at the sample: a sink that wants them keeps the serial order.
+    let (_, deferred) = fleet_without_sensors(n, 2, Interests::EVENTS);
+    assert!(!deferred, "numerics events are wanted");
+}
+
 #[test]
 fn the_engine_sends_a_sink_only_the_kinds_it_asked_for_and_the_run_does_not_change() {
     // Contacts (robot 0 at the wall), detections and a finished drive (robot 1).
