@@ -268,7 +268,19 @@ impl Physics {
 
     /// Advances one tick; returns the contacts that started during it.
     pub fn step(&mut self) -> Vec<Contact> {
+        self.step_bodies();
+        self.finish_step()
+    }
+
+    /// The rapier half of [`Physics::step`]: the bodies move (one thread; what may run beside
+    /// it, see [`crate::sim::parallel::alongside`]).
+    pub(crate) fn step_bodies(&mut self) {
         self.world.step_with_events(&(), &self.events);
+    }
+
+    /// The rest of [`Physics::step`] after [`Physics::step_bodies`]: the headings and poses
+    /// read back (split over the threads), and the contacts that started.
+    pub(crate) fn finish_step(&mut self) -> Vec<Contact> {
         // One walk of the arena (robot order, see `add_robot`), the heading and pose in parallel.
         let mut bodies: Vec<&RigidBody> = self.world.bodies.iter().map(|(_, b)| b).collect();
         debug_assert_eq!(bodies.len(), self.truth.len());

@@ -462,14 +462,15 @@ impl Simulation {
                     });
                 }
                 let contacts = if std::mem::take(&mut self.predicts_pending) {
-                    // The last encoder sample's predicts on the workers, the step here.
+                    // The last encoder sample's predicts on the workers, rapier's step here;
+                    // the pose read-back after them, split over the threads again.
                     let physics = &mut self.physics;
-                    let (contacts, failure) =
-                        alongside(|| physics.step(), &mut self.robots, self.cfg.threads, run_pending_predicts);
+                    let ((), failure) =
+                        alongside(|| physics.step_bodies(), &mut self.robots, self.cfg.threads, run_pending_predicts);
                     if let Some((i, t, f)) = failure {
                         return Err(estimator_error(&self.robots[i], t, f));
                     }
-                    contacts
+                    self.physics.finish_step()
                 } else {
                     self.physics.step()
                 };
