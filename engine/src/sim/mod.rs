@@ -513,8 +513,9 @@ impl Simulation {
             }
             Ev::Control { period_ns } => {
                 let newly_finished = self.control(period_ns);
-                if !newly_finished.is_empty() || self.cfg.stop_when_drives_finish {
-                    // What follows may report or end the run: after any predict failure.
+                if !newly_finished.is_empty() {
+                    // What follows reports them (and may end the run, which takes a drive
+                    // finishing now): after any predict failure, as the serial run.
                     self.flush_predicts()?;
                 }
                 for robot in newly_finished {

@@ -323,15 +323,18 @@ fn thread_counts_do_not_change_a_run_split_into_chunks() {
 
 /// `n` robots much as in [`fleet`] (but 2 mm apart) without sensors (so nothing reads an estimator between an
 /// encoder sample and the next physics step), logged every 50 ms and some driving straight
-/// lines that end mid-run, over 230 ms, into a sink that wants `wants`; returns its calls and
-/// whether the predicts were deferred beside the physics step.
-fn fleet_without_sensors(n: usize, threads: usize, wants: Interests) -> (Recorder, bool) {
+/// lines that end mid-run (all of them, and the run with the last, when `stop_when_done`),
+/// over 230 ms, into a sink that wants `wants`; returns its calls and whether the predicts
+/// were deferred beside the physics step.
+fn fleet_without_sensors(n: usize, threads: usize, wants: Interests, stop_when_done: bool) -> (Recorder, bool) {
     let world = arena(20.0, 10.0);
     let robots = (0..n)
         .map(|i| {
             // 2 mm apart: neighbours heading at each other touch within the run.
             let start = Pose::new(-19.5 + (i % 128) as f64 * 0.202, -9.5 + (i / 128) as f64 * 0.202, 0.3 * i as f64);
-            let drive = if i % 7 == 0 {
+            let drive = if stop_when_done {
+                Drive::straight(&start, 0.1, Some(0.001 * (1 + i % 13) as f64)).unwrap()
+            } else if i % 7 == 0 {
                 Drive::straight(&start, 0.1, Some(0.012)).unwrap()
             } else {
                 Drive::circle(&start, 0.25, 0.1, i % 2 == 0).unwrap()
@@ -341,7 +344,13 @@ fn fleet_without_sensors(n: usize, threads: usize, wants: Interests) -> (Recorde
             r
         })
         .collect();
-    let config = SimConfig { threads, seed: 11, log_period_ns: 50 * MS, ..cfg(230 * MS) };
+    let config = SimConfig {
+        threads,
+        seed: 11,
+        log_period_ns: 50 * MS,
+        stop_when_drives_finish: stop_when_done,
+        ..cfg(230 * MS)
+    };
     let mut s = sim(&world, robots, config);
     let mut rec = Recorder::new(wants);
     s.run(0, &mut rec).unwrap();
@@ -352,18 +361,24 @@ fn fleet_without_sensors(n: usize, threads: usize, wants: Interests) -> (Recorde
 fn predicts_deferred_beside_the_physics_step_give_the_serial_run() {
     let n = 2 * MIN_ROBOTS_DEFERRED_PREDICTS;
     let wants = Interests { planned_paths: false, events: EventMask::CONTACT.union(EventMask::DRIVE_FINISHED) };
-    let (one, deferred_one) = fleet_without_sensors(n, 1, wants);
+    let (one, deferred_one) = fleet_without_sensors(n, 1, wants, false);
     assert!(!deferred_one, "one thread has nothing to overlap");
     let finished = one.events().filter(|(_, e)| matches!(e.kind, EventKind::DriveFinished)).count();
     assert!(finished > 0, "some drives finish mid-run (a flush point)");
     assert!(one.events().any(|(_, e)| matches!(e.kind, EventKind::Contact { .. })), "neighbours touch");
     for threads in [2, 3] {
-        let (many, deferred) = fleet_without_sensors(n, threads, wants);
+        let (many, deferred) = fleet_without_sensors(n, threads, wants, false);
         assert!(deferred, "{threads} threads defer the predicts");
         assert!(one.fingerprint() == many.fingerprint(), "{threads} threads: bitwise the same calls in the same order");
     }
+    // A run that ends when the last drive does (130 ms in): it ends at the same instant.
+    let (one, _) = fleet_without_sensors(n, 1, wants, true);
+    let (two, deferred) = fleet_without_sensors(n, 2, wants, true);
+    assert!(deferred);
+    assert!(matches!(one.calls.last(), Some((t, Call::End)) if *t < SimTime(230 * MS)), "the drives end the run");
+    assert!(one.fingerprint() == two.fingerprint(), "bitwise the same calls in the same order");
     // Numerics events are sent at the sample: a sink that wants them keeps the serial order.
-    let (_, deferred) = fleet_without_sensors(n, 2, Interests::EVENTS);
+    let (_, deferred) = fleet_without_sensors(n, 2, Interests::EVENTS, false);
     assert!(!deferred, "numerics events are wanted");
 }
 
