@@ -5,6 +5,7 @@
 
 use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard, OnceLock, TryLockError};
 
 /// A dispatch to the persistent workers costs ~10-50 us here (a condition-variable wake-up
@@ -60,33 +61,46 @@ pub(crate) fn for_each_chunk_zip<A: Send, B: Send, R: Send>(
     })
 }
 
-/// Runs `main()` on the calling thread while `work(chunk, offset)` runs over `threads - 1`
-/// contiguous chunks of `items` on the workers (for work independent of `main`'s, such as the
-/// estimator predicts beside the physics step); returns `main`'s result and the failure of the
-/// lowest index. The chunks depend only on `threads` and `items.len()`; when the workers are
-/// busy with another dispatch, `main` and then every chunk run here, with the same outcome.
+/// Items per block of [`alongside`]'s side work: small enough to balance the threads
+/// (~25 us of predicts), large enough that claiming one costs nothing next to it.
+const ALONGSIDE_BLOCK: usize = 64;
+
+/// Runs `main()` on the calling thread while `work(block, offset)` runs over blocks of
+/// [`ALONGSIDE_BLOCK`] contiguous `items` on the workers (for work independent of `main`'s,
+/// such as the estimator predicts beside the physics step); the calling thread claims blocks
+/// too once `main` is done. Returns `main`'s result and the failure of the lowest index. The
+/// blocks depend only on `items.len()`, and each block's outcome only on its items, so which
+/// thread ran it changes nothing; when the workers are busy with another dispatch, `main`
+/// and then every block run here.
 pub(crate) fn alongside<T: Send, M: Send, R: Send>(
     main: impl FnOnce() -> M + Send,
     items: &mut [T],
     threads: usize,
     work: impl Fn(&mut [T], usize) -> Option<R> + Sync,
 ) -> (M, Option<R>) {
-    let side = threads.saturating_sub(1).clamp(1, items.len().max(1));
-    let chunk = items.len().div_ceil(side).max(1);
     let main = Mutex::new(Some(main));
     let main_result = Mutex::new(None);
-    let slots: Vec<Mutex<Option<&mut [T]>>> = items.chunks_mut(chunk).map(|s| Mutex::new(Some(s))).collect();
-    let failure = run_chunks(1 + slots.len(), &|c| {
+    let blocks: Vec<Mutex<Option<&mut [T]>>> = items.chunks_mut(ALONGSIDE_BLOCK).map(|s| Mutex::new(Some(s))).collect();
+    let failures: Vec<Mutex<Option<R>>> = blocks.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let claim = || {
+        loop {
+            let b = next.fetch_add(1, Ordering::Relaxed);
+            let Some(slot) = blocks.get(b) else { break };
+            let block = lock(slot).take().expect("each block runs once");
+            *lock(&failures[b]) = work(block, b * ALONGSIDE_BLOCK);
+        }
+    };
+    run_chunks(threads.max(2), &|c| {
         if c == 0 {
             let f = lock(&main).take().expect("main runs once");
             *lock(&main_result) = Some(f());
-            None
-        } else {
-            let slice = lock(&slots[c - 1]).take().expect("each chunk runs once");
-            work(slice, (c - 1) * chunk)
         }
+        claim();
+        None::<()>
     });
     let main_result = main_result.into_inner().unwrap_or_else(|e| e.into_inner());
+    let failure = failures.into_iter().find_map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()));
     (main_result.expect("main ran"), failure)
 }
 
