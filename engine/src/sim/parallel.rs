@@ -254,6 +254,32 @@ mod tests {
     }
 
     #[test]
+    fn alongside_runs_main_and_every_block_once_and_reports_the_lowest_failure() {
+        for threads in [2, 3, 8] {
+            let mut items: Vec<usize> = (0..1000).collect();
+            let mut main_ran = 0;
+            let (main, failure) = alongside(
+                || {
+                    main_ran += 1;
+                    "main"
+                },
+                &mut items,
+                threads,
+                |block, offset| {
+                    block.iter_mut().for_each(|v| *v += 1);
+                    block.iter().position(|v| *v % 300 == 0).map(|k| offset + k)
+                },
+            );
+            assert_eq!((main, main_ran), ("main", 1));
+            assert_eq!(failure, Some(299), "threads {threads}");
+            assert!(items.iter().enumerate().all(|(i, v)| *v == i + 1), "every item once");
+        }
+        // Nothing beside main.
+        let (main, failure) = alongside(|| 7, &mut Vec::<u8>::new(), 2, |_, _| Some(()));
+        assert_eq!((main, failure), (7, None));
+    }
+
+    #[test]
     fn a_panic_in_a_chunk_reaches_the_caller_and_the_workers_live_on() {
         let mut items: Vec<usize> = (0..4000).collect();
         let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
