@@ -18,7 +18,7 @@ use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
 
-use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group};
 use locus_engine::{NullSink, RobotConfig, SimTime, Simulation};
 use locus_robots::estimators::EstimatorSpec;
 use locus_robots::{Body, Drive, Pose, Unicycle};
@@ -161,4 +161,43 @@ fn bench_fleet(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench_fleet);
-criterion_main!(benches);
+
+/// `LOCUS_FLEET_SPAN=<n>,<threads>,<seconds>` runs that fleet (warm-up included) for the
+/// simulated seconds once and exits instead of benchmarking: a fixed workload for
+/// instruction and cache-miss counts (`valgrind --tool=cachegrind`), which a shared machine's
+/// load does not move, where criterion's timings do.
+fn main() {
+    if let Ok(spec) = std::env::var("LOCUS_FLEET_SPAN") {
+        let parts: Vec<&str> = spec.split(',').collect();
+        let [n, threads, seconds] = parts[..] else {
+            panic!("LOCUS_FLEET_SPAN is <n>,<threads>,<seconds>, not {spec:?}");
+        };
+        let parse = |s: &str| s.trim().parse::<u64>().unwrap_or_else(|_| panic!("not a count: {s:?}"));
+        let mut sim = fleet(parse(n) as usize, parse(threads) as usize);
+        let until = SimTime(sim.now().as_nanos() + parse(seconds) * 1_000_000_000);
+        let started = std::time::Instant::now();
+        let report = sim.run_until(until, 0, &mut NullSink).expect("fleet runs");
+        let wall_s = started.elapsed().as_secs_f64();
+        // The event count and an FNV-1a hash of every robot's true pose and beliefs, so two
+        // builds' (or thread counts') runs can be compared, and the wall time of the span
+        // alone (the build and warm-up excluded).
+        let mut hash = 0xcbf2_9ce4_8422_2325_u64;
+        let mut mix = |x: f64| {
+            for byte in x.to_bits().to_le_bytes() {
+                hash = (hash ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for i in 0..sim.robot_infos().len() {
+            let p = sim.true_pose(i);
+            [p.x_m, p.y_m, p.theta_rad].into_iter().for_each(&mut mix);
+            for e in sim.estimates(i) {
+                [e.pose.x_m, e.pose.y_m, e.pose.theta_rad].into_iter().for_each(&mut mix);
+                e.covariance.iter().copied().for_each(&mut mix);
+            }
+        }
+        println!("events {} state_fnv {hash:016x} span_wall_s {wall_s:.3}", report.events);
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}
