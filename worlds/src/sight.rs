@@ -331,8 +331,9 @@ impl<'w> SightCache<'w> {
 /// a path must cross a side or pass through `Q`). Behind a long wall the sides are far: the
 /// answer lasts for metres where the chord depth alone gives half the wall's thickness.
 fn shadow_margin(points: &[[f64; 2]], inv_len: &[f64], q: [f64; 2], r: f64, a: [f64; 2], b: [f64; 2]) -> f64 {
-    // r (already less SAFETY_M) / 2 must stay far above the world's boundary tolerance.
-    if !(r > 4.0 * SAFETY_M) || points.len() < 3 {
+    // r (already less SAFETY_M) / 2 must stay far above the world's boundary tolerance (a NaN
+    // depth gives no margin either).
+    if r.is_nan() || r <= 4.0 * SAFETY_M || points.len() < 3 {
         return 0.0;
     }
     let half = |v: [f64; 2]| [0.5 * (v[0] + q[0]), 0.5 * (v[1] + q[1])];
