@@ -668,6 +668,17 @@ mod tests {
     use super::*;
     use locus_robots::kinematics::FriWalk;
 
+    /// The simulated FriWalk of thesis Table 4.2 at 100 Hz (the thesis-size experiments').
+    fn table_4_2_walker() -> Body {
+        Body::FriWalk(FriWalk {
+            sigma_v2_m2ps2: 0.09,
+            sigma_omega2_rad2ps2: 0.64,
+            sigma_v_omega: 0.0,
+            odometry_period_s: 0.01,
+            ..FriWalk::default()
+        })
+    }
+
     /// The prefix-sum position block equals the sequential propagation (4.4).
     #[test]
     fn prefix_sums_match_sequential_propagation() {
@@ -711,13 +722,7 @@ mod tests {
     #[test]
     fn strided_scan_gives_the_same_clauses() {
         let world = World::builtin("floor").expect("floor");
-        let body = Body::FriWalk(FriWalk {
-            sigma_v2_m2ps2: 0.09,
-            sigma_omega2_rad2ps2: 0.64,
-            sigma_v_omega: 0.0,
-            odometry_period_s: 0.01,
-            ..FriWalk::default()
-        });
+        let body = table_4_2_walker();
         let camera = ArucoCamera::table_4_2();
         let platform = Platform { body: &body, camera: &camera, rgbd: None, xi_m: 0.8, dt_s: 0.01 };
         let (r_in, _) = camera.sda.inscribed_circle();
@@ -772,13 +777,7 @@ mod tests {
         };
         // Planner paths at 100 Hz with the noise of Table 4.2, as clause generation builds them.
         let world = World::builtin("floor").expect("floor");
-        let body = Body::FriWalk(FriWalk {
-            sigma_v2_m2ps2: 0.09,
-            sigma_omega2_rad2ps2: 0.64,
-            sigma_v_omega: 0.0,
-            odometry_period_s: 0.01,
-            ..FriWalk::default()
-        });
+        let body = table_4_2_walker();
         let n = ArucoCamera::table_4_2().covariance.matrix();
         let paths = locus_worlds::pathgen::planner_paths(&world, 3, 5, 1.0, 0.01).expect("paths");
         let mut certified = 0;
