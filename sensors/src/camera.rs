@@ -402,7 +402,7 @@ struct FineGrid {
     items: Vec<FineItem>,
 }
 
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 struct FineItem {
     index: u32,
     /// Column and row of the point's cell in the main grid.
@@ -421,6 +421,25 @@ fn cell_range(lo_m: f64, hi_m: f64, origin: f64, cell: f64, n: usize) -> Option<
         return None;
     }
     Some((a.max(0.0) as usize, (b as usize).min(n - 1)))
+}
+
+/// Counting sort of `(cell, item)` entries into `n_cells` cells: `(cell_start, items)`, the
+/// items of cell `c` at `items[cell_start[c]..cell_start[c + 1]]` in entry order.
+fn bucket<T: Copy + Default>(n_cells: usize, entries: impl Iterator<Item = (usize, T)> + Clone) -> (Vec<u32>, Vec<T>) {
+    let mut cell_start = vec![0u32; n_cells + 1];
+    for (c, _) in entries.clone() {
+        cell_start[c + 1] += 1;
+    }
+    for c in 0..n_cells {
+        cell_start[c + 1] += cell_start[c];
+    }
+    let mut fill = cell_start.clone();
+    let mut items = vec![T::default(); cell_start[n_cells] as usize];
+    for (c, item) in entries {
+        items[fill[c] as usize] = item;
+        fill[c] += 1;
+    }
+    (cell_start, items)
 }
 
 impl LandmarkIndex {
@@ -470,52 +489,27 @@ impl LandmarkIndex {
         }
         let (fx, fy) = dims(cell);
         let (nx, ny) = (fx as usize, fy as usize);
-        let cell_of = |p: &[f64; 2]| {
-            let ix = (((p[0] - min[0]) / cell) as usize).min(nx - 1);
-            let iy = (((p[1] - min[1]) / cell) as usize).min(ny - 1);
+        // The cell `iy * nx + ix` of side `side` holding `p` in an `nx` x `ny` grid from `min`.
+        let cell_in = |p: &[f64; 2], side: f64, nx: usize, ny: usize| {
+            let ix = (((p[0] - min[0]) / side) as usize).min(nx - 1);
+            let iy = (((p[1] - min[1]) / side) as usize).min(ny - 1);
             iy * nx + ix
         };
-        let mut cell_start = vec![0u32; nx * ny + 1];
-        for (_, p) in finite() {
-            cell_start[cell_of(p) + 1] += 1;
-        }
-        for c in 0..nx * ny {
-            cell_start[c + 1] += cell_start[c];
-        }
-        let mut fill = cell_start.clone();
-        let mut items = vec![0u32; count];
-        for (i, p) in finite() {
-            let c = cell_of(p);
-            items[fill[c] as usize] = i as u32;
-            fill[c] += 1;
-        }
+        let cell_of = |p: &[f64; 2]| cell_in(p, cell, nx, ny);
+        let (cell_start, items) = bucket(nx * ny, finite().map(|(i, p)| (cell_of(p), i as u32)));
         // The fine grid, under the same cap on its cell count.
         let fine_cell = cell / FINE_SPLIT;
         let (ffx, ffy) = dims(fine_cell);
         let fine = (ffx * ffy <= max_cells).then(|| {
             let (fnx, fny) = (ffx as usize, ffy as usize);
-            let fine_of = |p: &[f64; 2]| {
-                let ix = (((p[0] - min[0]) / fine_cell) as usize).min(fnx - 1);
-                let iy = (((p[1] - min[1]) / fine_cell) as usize).min(fny - 1);
-                iy * fnx + ix
-            };
-            let mut start = vec![0u32; fnx * fny + 1];
-            for (_, p) in finite() {
-                start[fine_of(p) + 1] += 1;
-            }
-            for c in 0..fnx * fny {
-                start[c + 1] += start[c];
-            }
-            let mut fill = start.clone();
-            let empty = FineItem { index: 0, cell: [0; 2], point: [0.0; 2] };
-            let mut fine_items = vec![empty; count];
-            for (i, p) in finite() {
-                let c = fine_of(p);
-                let main = cell_of(p);
-                let cell = [(main % nx) as u32, (main / nx) as u32];
-                fine_items[fill[c] as usize] = FineItem { index: i as u32, cell, point: *p };
-                fill[c] += 1;
-            }
+            let (start, fine_items) = bucket(
+                fnx * fny,
+                finite().map(|(i, p)| {
+                    let main = cell_of(p);
+                    let cell = [(main % nx) as u32, (main / nx) as u32];
+                    (cell_in(p, fine_cell, fnx, fny), FineItem { index: i as u32, cell, point: *p })
+                }),
+            );
             FineGrid { cell_m: fine_cell, nx: fnx, ny: fny, cell_start: start, items: fine_items }
         });
         Self { points, origin: min, cell_m: cell, nx, ny, cell_start, items, fine }
