@@ -200,21 +200,34 @@ fn prepare_threads() -> usize {
 /// `f(0..count)` on up to `workers` threads taking the next index in turn, the results in
 /// index order (whatever the number of workers).
 fn parallel_in_order<T: Send>(count: usize, workers: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    parallel_in_order_with(count, workers, || (), |_, i| f(i))
+}
+
+/// [`parallel_in_order`] with a state per worker (`init()`, e.g. a cache) that `f` may use
+/// for every index the worker takes; the results must not depend on it.
+fn parallel_in_order_with<S, T: Send>(
+    count: usize,
+    workers: usize,
+    init: impl Fn() -> S + Sync,
+    f: impl Fn(&mut S, usize) -> T + Sync,
+) -> Vec<T> {
     if workers <= 1 || count <= 1 {
-        return (0..count).map(f).collect();
+        let mut state = init();
+        return (0..count).map(|i| f(&mut state, i)).collect();
     }
     let next = std::sync::atomic::AtomicUsize::new(0);
     let mut done: Vec<(usize, T)> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..workers)
             .map(|_| {
                 scope.spawn(|| {
+                    let mut state = init();
                     let mut done = Vec::new();
                     loop {
                         let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         if i >= count {
                             break done;
                         }
-                        done.push((i, f(i)));
+                        done.push((i, f(&mut state, i)));
                     }
                 })
             })
@@ -490,40 +503,19 @@ impl Placement {
             dt_s,
         };
         // Paths are independent: the workers (the study runs before the Monte Carlo pool
-        // starts) take the next path from a shared counter, so a worker with short paths or
-        // more of the shared cores does not wait for the other; results go back in path order.
-        let next = std::sync::atomic::AtomicUsize::new(0);
+        // starts) take the next path in turn, so a worker with short paths or more of the
+        // shared cores does not wait for the other; results go back in path order. One
+        // line-of-sight cache per worker, kept across its paths (exact, so which worker takes
+        // which path does not change a clause).
         let workers = prepare_threads().min(paths.len()).max(1);
-        let mut slots: Vec<Option<PathClauses>> = vec![None; paths.len()];
-        std::thread::scope(|s| {
-            let handles: Vec<_> = (0..workers)
-                .map(|_| {
-                    let (platform, next) = (&platform, &next);
-                    s.spawn(move || {
-                        // One line-of-sight cache per worker, kept across its paths (exact, so
-                        // which worker takes which path does not change a clause).
-                        let mut sight = SightCache::new(world, index.points().len());
-                        let mut done = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            let Some(p) = paths.get(i) else { break };
-                            done.push((i, path_clauses_cached(world, platform, index, p, &mut sight)));
-                        }
-                        done
-                    })
-                })
-                .collect();
-            for h in handles {
-                for (i, r) in h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)) {
-                    slots[i] = Some(r);
-                }
-            }
-        });
-        // Every index below `paths.len()` was taken by exactly one worker.
-        let results: Vec<PathClauses> = slots.into_iter().flatten().collect();
+        let results: Vec<PathClauses> = parallel_in_order_with(
+            paths.len(),
+            workers,
+            || SightCache::new(world, index.points().len()),
+            |sight, i| path_clauses_cached(world, &platform, index, &paths[i], sight),
+        );
         let empty_windows = results.iter().map(|r| r.empty_windows).sum();
-        let per_path: Vec<Vec<Vec<u32>>> = results.iter().map(|r| r.clauses.clone()).collect();
-        let all: Vec<Vec<u32>> = per_path.iter().flatten().cloned().collect();
+        let all: Vec<Vec<u32>> = results.iter().flat_map(|r| r.clauses.iter().cloned()).collect();
         let clauses_generated = all.len();
         let clause_time_s = t0.elapsed().as_secs_f64();
         let unreduced =
@@ -555,7 +547,7 @@ impl Placement {
             rgbd,
             clauses_after_reduction,
             candidates_seen,
-            per_path,
+            per_path: results.into_iter().map(|r| r.clauses).collect(),
             empty_windows,
             clauses_generated,
             solutions,
