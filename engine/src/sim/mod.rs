@@ -486,12 +486,7 @@ impl Simulation {
             }
             Ev::Odometry { period_ns } => {
                 self.flush_predicts()?;
-                if self.defer_predicts {
-                    self.odometry_deferred(period_ns);
-                    self.predicts_pending = true;
-                } else {
-                    self.odometry(period_ns)?;
-                }
+                self.odometry(period_ns)?;
                 let mut pass = EncoderPass {
                     now: t,
                     period_ns,
@@ -596,41 +591,32 @@ impl Simulation {
     }
 
     /// Encoder samples for every robot with this period: the true motion since the last
-    /// sample, read through the noisy encoder model, predicts every estimator.
+    /// sample, read through the noisy encoder model, predicts every estimator; or, when the
+    /// run defers its predicts ([`Simulation::may_defer_predicts`]), only the readings, the
+    /// predicts left pending for the next physics step.
     fn odometry(&mut self, period_ns: u64) -> Result<(), EngineError> {
-        let t = self.now;
+        let (t, defer) = (self.now, self.defer_predicts);
         let poses = &self.poses;
         let work = |chunk: &mut [RobotCore], offset: usize| -> Option<(usize, EstimatorFailure)> {
             for (k, r) in chunk.iter_mut().enumerate() {
                 if r.odometry_period_ns != period_ns {
                     continue;
                 }
-                if let Err(f) = r.encoder_sample(poses[offset + k], t) {
+                if defer {
+                    r.encoder_sample_deferred(poses[offset + k], t);
+                } else if let Err(f) = r.encoder_sample(poses[offset + k], t) {
                     return Some((offset + k, f));
                 }
             }
             None
         };
-        match for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_ODOMETRY, work) {
+        // The readings alone are cheap: they split at the control passes' threshold.
+        let min_per_thread = if defer { MIN_ROBOTS_PER_THREAD_CONTROL } else { MIN_ROBOTS_PER_THREAD_ODOMETRY };
+        self.predicts_pending = defer;
+        match for_each_chunk(&mut self.robots, self.cfg.threads, min_per_thread, work) {
             Some((i, f)) => Err(estimator_error(&self.robots[i], t, f)),
             None => Ok(()),
         }
-    }
-
-    /// [`Simulation::odometry`] with the predicts left pending (see
-    /// [`Simulation::may_defer_predicts`]): only the encoder readings, in parallel chunks.
-    fn odometry_deferred(&mut self, period_ns: u64) {
-        let t = self.now;
-        let poses = &self.poses;
-        let work = |chunk: &mut [RobotCore], offset: usize| -> Option<()> {
-            for (k, r) in chunk.iter_mut().enumerate() {
-                if r.odometry_period_ns == period_ns {
-                    r.encoder_sample_deferred(poses[offset + k], t);
-                }
-            }
-            None
-        };
-        for_each_chunk(&mut self.robots, self.cfg.threads, MIN_ROBOTS_PER_THREAD_CONTROL, work);
     }
 
     /// Drive controllers for every robot with this period (split over threads like the
