@@ -272,7 +272,8 @@ fn exact_proves_medium_instances_and_beats_or_ties_greedy() {
 
 /// HiGHS and microlp prove the same minimum wherever both prove one, and neither's proven lower
 /// bound exceeds the other's cover: on random instances and on a placement instance of the
-/// floor (40 planner paths at 100 Hz, thesis Table 4.2, the shipped lattice).
+/// floor (40 planner paths at 100 Hz, thesis Table 4.2, the shipped lattice). HiGHS's early
+/// solve (begun before the start is known) gives the same outcome as its solve from the start.
 #[cfg(feature = "highs")]
 #[test]
 fn highs_and_microlp_agree_where_both_prove_an_optimum() {
@@ -281,6 +282,7 @@ fn highs_and_microlp_agree_where_both_prove_an_optimum() {
     use locus_robots::kinematics::{Body, FriWalk};
     use locus_sensors::camera::{ArucoCamera, LandmarkIndex};
     use locus_worlds::{World, candidates, pathgen};
+    use std::sync::atomic::AtomicBool;
 
     let mut problems: Vec<CoverProblem> = (0..24).map(|seed| random_problem(seed, 80, 220, 10)).collect();
     let world = World::builtin("floor").expect("floor");
@@ -316,7 +318,17 @@ fn highs_and_microlp_agree_where_both_prove_an_optimum() {
             }
             // One thread, a fixed seed and a node budget: the same answer every time.
             assert_eq!(p.exact(n, &start, 20_000, &Highs).unwrap(), b);
+            // HiGHS ignores the start, so its solve begun before the start is known (the
+            // study's, beside the heuristics) gives the same outcome once the start is added.
+            let never = AtomicBool::new(false);
+            let early = p.exact_early(n, 20_000, &Highs, &never).unwrap().expect("not cancelled");
+            assert_eq!(p.exact_after(n, &start, early).unwrap(), b, "problem {i}, n {n}");
         }
     }
     assert!(both >= 40, "both proved only {both} of {} optima", 2 * problems.len());
+    // A cancelled solve (the study's, once the LP bound makes it unneeded) reports nothing.
+    let cancelled = AtomicBool::new(true);
+    for p in &problems {
+        assert!(p.exact_early(1, 20_000, &Highs, &cancelled).unwrap().is_none());
+    }
 }

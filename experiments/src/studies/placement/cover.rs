@@ -25,8 +25,9 @@ use std::borrow::Cow;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::fmt::Write as _;
+use std::sync::atomic::AtomicBool;
 
-use super::solver::{CoverMilp, Microlp, MilpSolver};
+use super::solver::{CoverMilp, Microlp, MilpResult, MilpSolver};
 
 /// Errors of the placement algorithms: bad input (named field, what was expected) or a solver
 /// failure.
@@ -123,6 +124,17 @@ pub struct LpSolution {
     pub objective: f64,
     /// `a_i` for every candidate `0..n_candidates` (0 for a candidate in no clause).
     pub values: Vec<f64>,
+}
+
+/// A solve begun before its start was known ([`CoverProblem::exact_early`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EarlyExact {
+    /// The candidate of each variable of the solved program.
+    candidates: Vec<u32>,
+    /// The solver's result; `None` for a program without rows.
+    result: Option<MilpResult>,
+    /// The solver's name (for its errors).
+    solver: &'static str,
 }
 
 /// What [`CoverProblem::exact`] found within its node budget.
@@ -667,8 +679,54 @@ impl CoverProblem {
             return Ok(ExactOutcome { best: Some(Vec::new()), lower_bound: 0, optimal: true, nodes: 0 });
         }
         let result = solver.solve(&milp, node_limit)?;
+        self.exact_outcome(n, start, &milp.candidates, result, solver.name())
+    }
+
+    /// The solve of [`CoverProblem::exact`] for a solver that does not read the start
+    /// ([`MilpSolver::uses_start`] false), begun before the start is known (beside the LP and
+    /// the local searches that find it); [`CoverProblem::exact_after`] then gives exactly what
+    /// `exact` gives. `None` when `cancel` stopped it.
+    ///
+    /// # Errors
+    /// As [`CoverProblem::exact`].
+    pub fn exact_early(
+        &self,
+        n: u32,
+        node_limit: u64,
+        solver: &dyn MilpSolver,
+        cancel: &AtomicBool,
+    ) -> Result<Option<EarlyExact>, CoverError> {
+        let milp = self.milp(n, &[]);
+        if milp.rows.is_empty() {
+            return Ok(Some(EarlyExact { candidates: milp.candidates, result: None, solver: solver.name() }));
+        }
+        let result = solver.solve_cancellable(&milp, node_limit, cancel)?;
+        Ok(result.map(|r| EarlyExact { candidates: milp.candidates, result: Some(r), solver: solver.name() }))
+    }
+
+    /// [`CoverProblem::exact`] of `start` from the early solve `early` of the same problem and
+    /// `n`.
+    ///
+    /// # Errors
+    /// As [`CoverProblem::exact`].
+    pub fn exact_after(&self, n: u32, start: &[u32], early: EarlyExact) -> Result<ExactOutcome, CoverError> {
+        match early.result {
+            None => Ok(ExactOutcome { best: Some(Vec::new()), lower_bound: 0, optimal: true, nodes: 0 }),
+            Some(result) => self.exact_outcome(n, start, &early.candidates, result, early.solver),
+        }
+    }
+
+    /// The outcome of a solve (variable `j` is candidate `candidates[j]`) and the start.
+    fn exact_outcome(
+        &self,
+        n: u32,
+        start: &[u32],
+        candidates: &[u32],
+        result: MilpResult,
+        solver: &str,
+    ) -> Result<ExactOutcome, CoverError> {
         let found = result.best.map(|vars| {
-            let mut chosen: Vec<u32> = vars.iter().map(|&j| milp.candidates[j as usize]).collect();
+            let mut chosen: Vec<u32> = vars.iter().map(|&j| candidates[j as usize]).collect();
             chosen.sort_unstable();
             chosen
         });
@@ -676,8 +734,7 @@ impl CoverProblem {
             let missed = self.uncovered(chosen, n);
             if missed != 0 {
                 return Err(CoverError::Solver(format!(
-                    "{}'s cover leaves {missed} clauses under-covered after rounding its binaries",
-                    solver.name()
+                    "{solver}'s cover leaves {missed} clauses under-covered after rounding its binaries"
                 )));
             }
         }

@@ -20,7 +20,9 @@ pub mod cover;
 pub mod params;
 pub mod solver;
 
-pub use cover::{CoverError, CoverProblem, ExactOutcome, LpSolution, random_deployment, smallest_cover_counter, zeta};
+pub use cover::{
+    CoverError, CoverProblem, EarlyExact, ExactOutcome, LpSolution, random_deployment, smallest_cover_counter, zeta,
+};
 pub use params::{LpFiles, PathSet, PlacementParams, PlannerEndpoints};
 pub use solver::{ExactSolver, MilpSolver};
 
@@ -71,6 +73,36 @@ struct Config {
     clauses_generated: usize,
     solutions: Vec<Solution>,
     clause_time_s: f64,
+}
+
+/// One counter's heuristics, before the exact solve ([`Placement::heuristics`]).
+struct Heuristics {
+    /// The greedy's size before pruning.
+    raw: usize,
+    greedy: Vec<u32>,
+    local_search: Vec<u32>,
+    /// The LP relaxation's optimum and its integral bound `ceil(m_b)`.
+    m_b: f64,
+    bound: usize,
+    /// The LP rounding's size (`M_b`).
+    rounded: usize,
+    greedy_time_s: f64,
+    local_search_time_s: f64,
+    lp_time_s: f64,
+    clauses: usize,
+}
+
+impl Heuristics {
+    /// The exact outcome when the LP bound already proves the local search's cover minimum
+    /// (no solve needed), else `None`.
+    fn proven(&self) -> Option<ExactOutcome> {
+        (self.local_search.len() <= self.bound).then(|| ExactOutcome {
+            best: Some(self.local_search.clone()),
+            lower_bound: self.bound,
+            optimal: true,
+            nodes: 0,
+        })
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -556,9 +588,11 @@ impl Placement {
     }
 
     /// Greedy, LP bound and rounding, local search and the exact minimum for cover counter `n`
-    /// on `problem` (reduced for `n`). With `split`, the local search from the greedy cover
-    /// runs beside the LP (it needs nothing of it; whether it is used still depends on the LP
-    /// rounding's search, exactly as when run after it).
+    /// on `problem` (reduced for `n`). With `split` (a spare core), work that does not need
+    /// what precedes it runs beside it: a solver that ignores the start
+    /// ([`MilpSolver::uses_start`]: HiGHS) begins the exact solve at once, beside the
+    /// heuristics; otherwise the local search from the greedy cover runs beside the LP (see
+    /// [`Placement::heuristics`]). Either gives what the serial order gives.
     fn solve_counter(
         problem: &CoverProblem,
         n: u32,
@@ -567,6 +601,55 @@ impl Placement {
         seen: &[&[u32]],
         split: bool,
     ) -> std::result::Result<Solution, CoverError> {
+        // Without a spare core, or for a solver that needs the start, the serial order.
+        if !split || solver.uses_start() {
+            let h = Self::heuristics(problem, n, params, solver, split)?;
+            let t = Instant::now();
+            let exact = match h.proven() {
+                Some(outcome) => outcome,
+                None => problem.exact(n, &h.local_search, params.exact_node_limit, solver)?,
+            };
+            return Ok(Self::finish_counter(h, exact, t.elapsed().as_secs_f64(), n, params, seen));
+        }
+        // Asked to stop once the LP bound proves the local search's cover minimum: the exact
+        // solve is then not used, as when it is not run.
+        let cancel = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|scope| {
+            let early = scope.spawn(|| {
+                let t = Instant::now();
+                let run = problem.exact_early(n, params.exact_node_limit, solver, &cancel);
+                (run, t.elapsed().as_secs_f64())
+            });
+            let h = Self::heuristics(problem, n, params, solver, false);
+            let proven = h.as_ref().ok().map(Heuristics::proven);
+            if !matches!(proven, Some(None)) {
+                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+            let (run, solve_s) = early.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+            let h = h?;
+            let exact = match proven.flatten() {
+                Some(outcome) => outcome,
+                None => {
+                    let run = run?.ok_or_else(|| CoverError::Solver("the exact solve stopped while needed".into()))?;
+                    problem.exact_after(n, &h.local_search, run)?
+                }
+            };
+            // The early solve's own duration (most of it ran beside the heuristics).
+            Ok(Self::finish_counter(h, exact, solve_s, n, params, seen))
+        })
+    }
+
+    /// Greedy, LP bound and rounding and the local searches for cover counter `n`. With
+    /// `split`, the local search from the greedy cover runs beside the LP (it needs nothing of
+    /// it; whether it is used still depends on the LP rounding's search, exactly as when run
+    /// after it).
+    fn heuristics(
+        problem: &CoverProblem,
+        n: u32,
+        params: &PlacementParams,
+        solver: &dyn MilpSolver,
+        split: bool,
+    ) -> std::result::Result<Heuristics, CoverError> {
         // One index of the clauses for every algorithm below.
         let ix = problem.indexed();
         let t = Instant::now();
@@ -609,24 +692,38 @@ impl Placement {
             }
         }
         let local_search_time_s = t.elapsed().as_secs_f64() + from_greedy.as_ref().map_or(0.0, |(_, s)| *s);
-        let rounded = rounding.len();
-        let t = Instant::now();
-        let mut exact = if local_search.len() <= bound {
-            // The LP bound already proves the local search's cover minimum.
-            ExactOutcome { best: Some(local_search.clone()), lower_bound: bound, optimal: true, nodes: 0 }
-        } else {
-            problem.exact(n, &local_search, params.exact_node_limit, solver)?
-        };
+        Ok(Heuristics {
+            raw: raw.len(),
+            greedy,
+            local_search,
+            m_b: lp.objective,
+            bound,
+            rounded: rounding.len(),
+            greedy_time_s,
+            local_search_time_s,
+            lp_time_s,
+            clauses: problem.clauses.len(),
+        })
+    }
+
+    /// The counter's solution from its heuristics and exact outcome.
+    fn finish_counter(
+        h: Heuristics,
+        mut exact: ExactOutcome,
+        exact_time_s: f64,
+        n: u32,
+        params: &PlacementParams,
+        seen: &[&[u32]],
+    ) -> Solution {
         // The LP relaxation bounds the minimum too (the solver's root bound is the same up to
         // round-off, but an interrupted solve may report none).
-        exact.lower_bound = exact.lower_bound.max(bound);
+        exact.lower_bound = exact.lower_bound.max(h.bound);
         if let Some(best) = &exact.best {
             exact.lower_bound = exact.lower_bound.min(best.len());
             exact.optimal = best.len() == exact.lower_bound;
         }
-        let exact_time_s = t.elapsed().as_secs_f64();
         // Landmarks each path passes (seen at least once) with this deployment.
-        let chosen: std::collections::HashSet<u32> = greedy.iter().copied().collect();
+        let chosen: std::collections::HashSet<u32> = h.greedy.iter().copied().collect();
         let zeta = seen
             .iter()
             .map(|seen| {
@@ -634,21 +731,21 @@ impl Placement {
                 zeta(m, n, params.camera.miss_probability)
             })
             .collect();
-        Ok(Solution {
+        Solution {
             n,
-            greedy_raw: raw.len(),
-            greedy,
-            local_search,
-            m_b: lp.objective,
-            rounded,
+            greedy_raw: h.raw,
+            greedy: h.greedy,
+            local_search: h.local_search,
+            m_b: h.m_b,
+            rounded: h.rounded,
             exact,
-            greedy_time_s,
-            local_search_time_s,
-            lp_time_s,
+            greedy_time_s: h.greedy_time_s,
+            local_search_time_s: h.local_search_time_s,
+            lp_time_s: h.lp_time_s,
             exact_time_s,
             zeta,
-            clauses: problem.clauses.len(),
-        })
+            clauses: h.clauses,
+        }
     }
 
     /// The cover counter configuration `c` deploys: the smallest meeting the detection
@@ -1145,5 +1242,46 @@ impl Study for Placement {
             files.push(t?);
         }
         Ok(Report { metrics, runs_csv: csv, plots, files })
+    }
+}
+
+#[cfg(all(test, feature = "highs"))]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// The counter's outcome without its wall times.
+    fn outcome(s: &Solution) -> serde_json::Value {
+        let mut v = serde_json::to_value(s).expect("a solution serialises");
+        v.as_object_mut().expect("an object").retain(|k, _| !k.ends_with("_time_s"));
+        v
+    }
+
+    /// With a spare core HiGHS's exact solve starts beside the heuristics (and is stopped when
+    /// the LP bound makes it unneeded): the counter's outcome is the serial order's, on random
+    /// instances where the solve is needed and where it is not.
+    #[test]
+    fn the_early_exact_solve_gives_the_serial_outcome() {
+        let params: PlacementParams = ron::from_str(
+            "#![enable(unwrap_variant_newtypes)] (xi_m: 0.8, body: FriWalk(sigma_v2_m2ps2: 0.09, sigma_omega2_rad2ps2: 0.64, sigma_v_omega: 0.0, \
+             odometry_period_s: 0.01), paths: Planner(count: 10), exact_solver: Highs, local_search_moves: 3)",
+        )
+        .expect("params");
+        let solver = params.exact_solver.solver().expect("built with highs");
+        let (mut solved, mut proven) = (0, 0);
+        for seed in 0..40u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let clauses: Vec<Vec<u32>> =
+                (0..160).map(|_| (0..rng.random_range(2..=9)).map(|_| rng.random_range(0..60u32)).collect()).collect();
+            let problem = CoverProblem::new(60, clauses).expect("clauses");
+            let seen: Vec<&[u32]> = Vec::new();
+            for n in [1, 2] {
+                let serial = Placement::solve_counter(&problem, n, &params, solver, &seen, false).expect("serial");
+                let early = Placement::solve_counter(&problem, n, &params, solver, &seen, true).expect("early");
+                assert_eq!(outcome(&serial), outcome(&early), "seed {seed}, n {n}");
+                if serial.exact.nodes > 0 { solved += 1 } else { proven += 1 }
+            }
+        }
+        assert!(solved >= 10 && proven >= 10, "solved {solved}, proven by the LP bound {proven}");
     }
 }

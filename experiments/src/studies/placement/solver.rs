@@ -10,6 +10,7 @@
 //! remains is known.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use microlp::{ComparisonOp, OptimizationDirection, Problem, SolveOptions, SolveOutcome, Variable};
 use serde::{Deserialize, Serialize};
@@ -53,6 +54,27 @@ pub trait MilpSolver: Sync {
     /// # Errors
     /// [`CoverError::Solver`] on a numerical failure of the solver.
     fn solve(&self, milp: &CoverMilp, node_limit: u64) -> Result<MilpResult, CoverError>;
+    /// Whether [`MilpSolver::solve`] reads `milp.start` (microlp's warm start). A solver that
+    /// does not gives the same result whatever the start, so its solve may begin before the
+    /// start is known, beside the heuristics that find it.
+    fn uses_start(&self) -> bool {
+        true
+    }
+    /// [`MilpSolver::solve`] that another thread may stop by setting `cancel` (the result is
+    /// then of no use: `None`). A solver that cannot be stopped ignores it and runs to its
+    /// budget.
+    ///
+    /// # Errors
+    /// As [`MilpSolver::solve`].
+    fn solve_cancellable(
+        &self,
+        milp: &CoverMilp,
+        node_limit: u64,
+        cancel: &AtomicBool,
+    ) -> Result<Option<MilpResult>, CoverError> {
+        let result = self.solve(milp, node_limit)?;
+        Ok((!cancel.load(Ordering::Relaxed)).then_some(result))
+    }
     /// The LP relaxation of `milp` (`0 <= x_j <= 1`): its optimum and the values `x_j`.
     ///
     /// # Errors
@@ -186,7 +208,22 @@ impl MilpSolver for Highs {
     }
 
     fn solve(&self, milp: &CoverMilp, node_limit: u64) -> Result<MilpResult, CoverError> {
-        highs_impl::solve(milp, node_limit)
+        let never = AtomicBool::new(false);
+        Ok(highs_impl::solve(milp, node_limit, &never)?.expect("a solve nobody cancels finishes"))
+    }
+
+    fn uses_start(&self) -> bool {
+        // Not seeded: see `highs_impl::solve`.
+        false
+    }
+
+    fn solve_cancellable(
+        &self,
+        milp: &CoverMilp,
+        node_limit: u64,
+        cancel: &AtomicBool,
+    ) -> Result<Option<MilpResult>, CoverError> {
+        highs_impl::solve(milp, node_limit, cancel)
     }
 
     fn relaxation(&self, milp: &CoverMilp) -> Result<(f64, Vec<f64>), CoverError> {
@@ -196,6 +233,9 @@ impl MilpSolver for Highs {
 
 #[cfg(feature = "highs")]
 mod highs_impl {
+    use std::ffi::{c_char, c_int, c_void};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
     use super::{CoverError, CoverMilp, MilpResult};
     use highs::{HighsModelStatus, HighsSolutionStatus, RowProblem, Sense};
 
@@ -227,8 +267,46 @@ mod highs_impl {
         Ok((solved.objective_value(), solved.get_solution().columns().to_vec()))
     }
 
-    pub(super) fn solve(milp: &CoverMilp, node_limit: u64) -> Result<MilpResult, CoverError> {
+    /// HiGHS's MIP-interrupt callback: asks the solve to stop once `cancel` (the callback's
+    /// user data) is set. It only reads the flag, so a solve nobody cancels takes the same path
+    /// as one without the callback.
+    unsafe extern "C" fn interrupt_when_cancelled(
+        _kind: c_int,
+        _message: *const c_char,
+        _out: *const highs_sys::HighsCallbackDataOut,
+        data_in: *mut highs_sys::HighsCallbackDataIn,
+        cancel: *mut c_void,
+    ) {
+        // SAFETY: `cancel` is the `&AtomicBool` given to `Highs_setCallback` in `solve`, which
+        // outlives the model; `data_in` is HiGHS's own, valid for this call when not null.
+        unsafe {
+            if (*(cancel as *const AtomicBool)).load(Ordering::Relaxed) && !data_in.is_null() {
+                (*data_in).user_interrupt = 1;
+            }
+        }
+    }
+
+    /// `None` when `cancel` was set (the solve stopped early, or finished and is not wanted).
+    pub(super) fn solve(
+        milp: &CoverMilp,
+        node_limit: u64,
+        cancel: &AtomicBool,
+    ) -> Result<Option<MilpResult>, CoverError> {
         let mut model = model(milp, true)?;
+        // SAFETY: a live model; the callback only reads `cancel`, which lives past the solve.
+        let started = unsafe {
+            let ptr = model.as_mut_ptr();
+            highs_sys::Highs_setCallback(
+                ptr,
+                Some(interrupt_when_cancelled),
+                cancel as *const AtomicBool as *mut c_void,
+            ) == highs_sys::STATUS_OK as highs_sys::HighsInt
+                && highs_sys::Highs_startCallback(ptr, highs_sys::kHighsCallbackMipInterrupt)
+                    == highs_sys::STATUS_OK as highs_sys::HighsInt
+        };
+        if !started {
+            return Err(CoverError::Solver("HiGHS refused the interrupt callback".into()));
+        }
         model.set_option("mip_rel_gap", 0.0);
         model.set_option("mip_abs_gap", 0.0);
         // The node budget is an int option in HiGHS.
@@ -237,7 +315,11 @@ mod highs_impl {
         // returned the start as optimal on a random instance where a smaller cover exists
         // (the solver test found one). `CoverProblem::exact` keeps the start when HiGHS ends
         // with nothing better, so the outcome is the same as a seeded solve's at worst.
-        let solved = model.try_solve().map_err(|e| failed("failed", e))?;
+        let solved = model.try_solve();
+        if cancel.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
+        let solved = solved.map_err(|e| failed("failed", e))?;
         let mut nodes: i64 = 0;
         // SAFETY: a live solved model, a NUL-terminated key of HiGHS's int64 info, a valid out pointer.
         let node_status = unsafe {
@@ -251,11 +333,11 @@ mod highs_impl {
             let solution = solved.get_solution();
             solution.columns().iter().enumerate().filter(|&(_, &v)| v > 0.5).map(|(j, _)| j as u32).collect()
         });
-        Ok(MilpResult {
+        Ok(Some(MilpResult {
             best,
             bound,
             optimal: solved.status() == HighsModelStatus::Optimal,
             nodes: u64::try_from(nodes).unwrap_or(0),
-        })
+        }))
     }
 }
