@@ -260,7 +260,14 @@ mod highs_impl {
     }
 
     pub(super) fn relaxation(milp: &CoverMilp) -> Result<(f64, Vec<f64>), CoverError> {
-        let solved = model(milp, false)?.try_solve().map_err(|e| failed("failed", e))?;
+        let mut model = model(milp, false)?;
+        // HiGHS's presolve finds little to remove in a covering LP (the clauses were reduced
+        // before) and costs most of the solve: on placement_floor_rgbd_thesis's LPs without
+        // RGB-D (n = 1..7, up to ~3 M nonzeros) 2.4-2.8 s each with it, 0.7-1.3 s without;
+        // 0.50 -> 0.32 s on placement_floor_thesis. The optimum is the same up to the
+        // solver's tolerance; the vertex it stops at may differ (and so the rounding's M_b).
+        model.set_option("presolve", "off");
+        let solved = model.try_solve().map_err(|e| failed("failed", e))?;
         if solved.status() != HighsModelStatus::Optimal {
             return Err(CoverError::Solver(format!("HiGHS ended the LP with {:?}", solved.status())));
         }
