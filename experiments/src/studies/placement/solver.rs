@@ -209,7 +209,8 @@ impl MilpSolver for Highs {
 
     fn solve(&self, milp: &CoverMilp, node_limit: u64) -> Result<MilpResult, CoverError> {
         let never = AtomicBool::new(false);
-        Ok(highs_impl::solve(milp, node_limit, &never)?.expect("a solve nobody cancels finishes"))
+        // `None` only once `never` is set, which nothing does.
+        highs_impl::solve(milp, node_limit, &never)?.ok_or_else(|| CoverError::Solver("HiGHS stopped unasked".into()))
     }
 
     fn uses_start(&self) -> bool {
