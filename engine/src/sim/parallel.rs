@@ -5,8 +5,9 @@
 
 use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard, OnceLock, TryLockError};
+use std::time::{Duration, Instant};
 
 /// A dispatch to the persistent workers costs ~10-50 us here (a condition-variable wake-up
 /// and the reply; spawning scoped threads per dispatch cost 0.1-0.6 ms), so a thread must get
@@ -153,6 +154,39 @@ struct Pool {
     start: Condvar,
     /// The dispatcher waits here for `remaining == 0`.
     done: Condvar,
+    /// `state.generation` and `state.remaining`, mirrored for the spinning waits of
+    /// [`spin_until`] (the mutex's values stay the ones that decide).
+    generation: AtomicU64,
+    remaining: AtomicUsize,
+}
+
+/// How long a worker waiting for the next dispatch, or a dispatcher waiting for its workers,
+/// spins before sleeping on its condition variable. Waking a sleeping thread is slow on this
+/// 2-vCPU VM (the futex wake, and the hypervisor waking the halted vCPU: ~0.1 ms measured), and
+/// a run's passes follow each other within microseconds, so the next one is usually caught
+/// spinning; an idle pool sleeps after this long.
+const SPIN: Duration = Duration::from_micros(200);
+
+/// Spins until `ready()` or [`SPIN`] has passed; returns whether `ready()` held. On a single
+/// core it returns at once: the thread it waits for could not run while it spins.
+fn spin_until(ready: impl Fn() -> bool) -> bool {
+    static CORES: OnceLock<usize> = OnceLock::new();
+    if *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get())) < 2 {
+        return ready();
+    }
+    let started = Instant::now();
+    loop {
+        // The clock is read once every 64 checks: a check is a load and a pause.
+        for _ in 0..64 {
+            if ready() {
+                return true;
+            }
+            std::hint::spin_loop();
+        }
+        if started.elapsed() >= SPIN {
+            return ready();
+        }
+    }
 }
 
 #[derive(Default)]
@@ -194,9 +228,12 @@ impl Pool {
             st.chunks = chunks;
             st.remaining = needed;
             st.generation += 1;
+            self.remaining.store(needed, Ordering::Release);
+            self.generation.store(st.generation, Ordering::Release);
         }
         self.start.notify_all();
         let mine = catch_unwind(AssertUnwindSafe(|| job(0)));
+        spin_until(|| self.remaining.load(Ordering::Acquire) == 0);
         let mut st = lock(&self.state);
         while st.remaining > 0 {
             st = self.done.wait(st).unwrap_or_else(|e| e.into_inner());
@@ -215,6 +252,7 @@ impl Pool {
     fn worker(&self, w: usize) {
         let mut seen = 0;
         loop {
+            spin_until(|| self.generation.load(Ordering::Acquire) != seen);
             let (job, chunks) = {
                 let mut st = lock(&self.state);
                 while st.generation == seen {
@@ -231,6 +269,7 @@ impl Pool {
                 st.panic.get_or_insert(p);
             }
             st.remaining -= 1;
+            self.remaining.store(st.remaining, Ordering::Release);
             if st.remaining == 0 {
                 self.done.notify_one();
             }
