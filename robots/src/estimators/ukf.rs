@@ -41,7 +41,7 @@ const STACK_DIM: usize = 8;
 ///   counted (see the module docs); the circular mean keeps to the side of the sigma points
 ///   when the negative centre weight reverses the resultant (heading variance above ~1 rad^2,
 ///   see `circular_mean`). In any run where FilterPy succeeds the results are the same.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct Ukf {
     x: Vector3<f64>,
     p: Matrix3<f64>,
@@ -53,10 +53,35 @@ pub struct Ukf {
     wc: [f64; NS],
     /// `n + lambda`, the scale of `P` under the square root.
     spread: f64,
-    /// Sigma points after the last predict, while still valid for an update.
-    propagated: Option<[Vector3<f64>; NS]>,
+    /// Sigma points after the last predict, while still valid for an update: `sigmas[k]`
+    /// for `propagated == Some(k)`. Two buffers: a predict writes its points into the other
+    /// one, where they stay (no 168-byte copy at every predict, which showed in the fleet's
+    /// profile), and a predict that fails leaves the valid ones untouched.
+    sigmas: [[Vector3<f64>; NS]; 2],
+    propagated: Option<usize>,
     /// Repairs so far (kept across resets).
     repairs: Repairs,
+}
+
+/// Equal filters hold the same state, parameters, counts and valid sigma points (the buffer
+/// not in use is scratch).
+impl PartialEq for Ukf {
+    fn eq(&self, other: &Self) -> bool {
+        fn valid(u: &Ukf) -> Option<&[Vector3<f64>; NS]> {
+            u.propagated.map(|k| &u.sigmas[k])
+        }
+        self.x == other.x
+            && self.p == other.p
+            && self.alpha == other.alpha
+            && self.beta == other.beta
+            && self.kappa == other.kappa
+            && self.redraw_sigma_points == other.redraw_sigma_points
+            && self.wm == other.wm
+            && self.wc == other.wc
+            && self.spread == other.spread
+            && valid(self) == valid(other)
+            && self.repairs == other.repairs
+    }
 }
 
 impl Ukf {
@@ -89,6 +114,7 @@ impl Ukf {
             wm,
             wc,
             spread: n + lambda,
+            sigmas: [[Vector3::zeros(); NS]; 2],
             propagated: None,
             repairs: Repairs::default(),
         })
@@ -137,11 +163,13 @@ impl Ukf {
 
     pub(super) fn predict(&mut self, body: &Body, input: &OdometryInput) -> Result<(), EstimatorError> {
         check_odometry(input)?;
-        let mut sigmas = draw(&self.x, &self.p, self.spread)?;
+        let next = self.propagated.map_or(0, |k| 1 - k);
+        let sigmas = &mut self.sigmas[next];
+        draw_into(&self.x, &self.p, self.spread, sigmas)?;
         // `Q = B E B^T` at the prior mean, which is the first sigma point (heading wrapped,
         // as the prior's): evaluated with that point's propagation, sharing its trigonometry.
-        let mut p = body.propagate_many_with_noise(&mut sigmas, input);
-        let x = circular_mean(&sigmas, &self.wm);
+        let mut p = body.propagate_many_with_noise(sigmas, input);
+        let x = circular_mean(sigmas, &self.wm);
         // FilterPy sums the outer products first and adds Q last; same order here.
         let mut acc = Matrix3::zeros();
         for (s, &w) in sigmas.iter().zip(&self.wc) {
@@ -157,7 +185,7 @@ impl Ukf {
         self.p = admit_covariance(p, "predict", "ukf", &mut repairs)?;
         self.x = x;
         self.repairs = repairs;
-        self.propagated = Some(sigmas);
+        self.propagated = Some(next);
         Ok(())
     }
 
@@ -247,7 +275,7 @@ impl Ukf {
     /// redrawing is asked for or they are stale.
     fn update_sigma_points(&self) -> Result<[Vector3<f64>; NS], EstimatorError> {
         match self.propagated {
-            Some(points) if !self.redraw_sigma_points => Ok(points),
+            Some(k) if !self.redraw_sigma_points => Ok(self.sigmas[k]),
             _ => draw(&self.x, &self.p, self.spread),
         }
     }
@@ -456,14 +484,19 @@ fn add_weighted_outer(acc: &mut Matrix3<f64>, w: f64, r: &Vector3<f64>) {
 /// useful filter, the two agree bit for bit.
 fn circular_mean(points: &[Vector3<f64>; NS], wm: &[f64; NS]) -> Vector3<f64> {
     let (mut x, mut y, mut sin_sum, mut cos_sum) = (0.0, 0.0, 0.0, 0.0);
-    for (s, &w) in points.iter().zip(wm) {
+    // The centre point's sine and cosine, kept for the side test below.
+    let mut centre = (0.0, 1.0);
+    for (k, (s, &w)) in points.iter().zip(wm).enumerate() {
         x += s[0] * w;
         y += s[1] * w;
-        sin_sum += s[2].sin() * w;
-        cos_sum += s[2].cos() * w;
+        let (sin, cos) = s[2].sin_cos();
+        if k == 0 {
+            centre = (sin, cos);
+        }
+        sin_sum += sin * w;
+        cos_sum += cos * w;
     }
-    let centre = points[0][2];
-    if sin_sum * centre.sin() + cos_sum * centre.cos() < 0.0 {
+    if sin_sum * centre.0 + cos_sum * centre.1 < 0.0 {
         (sin_sum, cos_sum) = (-sin_sum, -cos_sum);
     }
     Vector3::new(x, y, sin_sum.atan2(cos_sum))
@@ -471,6 +504,18 @@ fn circular_mean(points: &[Vector3<f64>; NS], wm: &[f64; NS]) -> Vector3<f64> {
 
 /// Merwe scaled sigma points of `(x, P)`; headings wrapped.
 fn draw(x: &Vector3<f64>, p: &Matrix3<f64>, spread: f64) -> Result<[Vector3<f64>; NS], EstimatorError> {
+    let mut out = [*x; NS];
+    draw_into(x, p, spread, &mut out)?;
+    Ok(out)
+}
+
+/// [`draw`] into `out`, which is left as it was when the square root fails.
+fn draw_into(
+    x: &Vector3<f64>,
+    p: &Matrix3<f64>,
+    spread: f64,
+    out: &mut [Vector3<f64>; NS],
+) -> Result<(), EstimatorError> {
     let scaled = p * spread;
     // nalgebra's `Cholesky::new(scaled).l()`, operation for operation, without its generic
     // dimension bookkeeping (this runs at every predict).
@@ -495,7 +540,7 @@ fn draw(x: &Vector3<f64>, p: &Matrix3<f64>, spread: f64) -> Result<[Vector3<f64>
         }
         v
     };
-    let mut out = [*x; NS];
+    out[0] = *x;
     for k in 0..N {
         let u = root.column(k);
         out[k + 1] = x + u;
@@ -504,7 +549,7 @@ fn draw(x: &Vector3<f64>, p: &Matrix3<f64>, spread: f64) -> Result<[Vector3<f64>
     for s in out.iter_mut() {
         s[2] = wrap_angle(s[2]);
     }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]
