@@ -565,7 +565,7 @@ impl Placement {
         let (clauses_after_reduction, candidates_seen) = (reduced_one.clauses.len(), reduced_one.used_candidates());
         let seen: Vec<&[u32]> = results.iter().map(|r| r.seen.as_slice()).collect();
         // The counters are independent: solved on the prepare workers, in counter order. With
-        // a single counter its two local searches are what runs side by side instead.
+        // a single counter, its own steps run side by side instead (see `solve_counter`).
         let workers = prepare_threads().min(counters.len()).max(1);
         let solve = |i: usize| -> Result<Solution> {
             let n = counters[i];
@@ -588,11 +588,12 @@ impl Placement {
     }
 
     /// Greedy, LP bound and rounding, local search and the exact minimum for cover counter `n`
-    /// on `problem` (reduced for `n`). With `split` (a spare core), work that does not need
-    /// what precedes it runs beside it: a solver that ignores the start
-    /// ([`MilpSolver::uses_start`]: HiGHS) begins the exact solve at once, beside the
-    /// heuristics; otherwise the local search from the greedy cover runs beside the LP (see
-    /// [`Placement::heuristics`]). Either gives what the serial order gives.
+    /// on `problem` (reduced for `n`). With `split` (a single counter, so the prepare workers
+    /// are not busy with the others), work that does not need what precedes it runs beside
+    /// it: a solver that ignores the start ([`MilpSolver::uses_start`]: HiGHS) begins the
+    /// exact solve at once, beside the heuristics; otherwise the local search from the greedy
+    /// cover runs beside the LP (see [`Placement::heuristics`]). Either gives what the serial
+    /// order gives.
     fn solve_counter(
         problem: &CoverProblem,
         n: u32,
@@ -601,7 +602,6 @@ impl Placement {
         seen: &[&[u32]],
         split: bool,
     ) -> std::result::Result<Solution, CoverError> {
-        // Without a spare core, or for a solver that needs the start, the serial order.
         if !split || solver.uses_start() {
             let h = Self::heuristics(problem, n, params, solver, split)?;
             let t = Instant::now();
@@ -611,31 +611,48 @@ impl Placement {
             };
             return Ok(Self::finish_counter(h, exact, t.elapsed().as_secs_f64(), n, params, seen));
         }
-        // Asked to stop once the LP bound proves the local search's cover minimum: the exact
-        // solve is then not used, as when it is not run.
+        // Set once the solve is not needed: the LP bound proves the local search's cover
+        // minimum (the serial order then never runs it), the heuristics failed, or they
+        // panicked (the guard; the scope would otherwise wait for the whole solve before
+        // passing the panic on). HiGHS notices it at its next limit check: its presolve and
+        // root LP run uninterrupted (~0.35 s on placement_floor_thesis).
         let cancel = std::sync::atomic::AtomicBool::new(false);
+        struct CancelOnUnwind<'a>(&'a std::sync::atomic::AtomicBool);
+        impl Drop for CancelOnUnwind<'_> {
+            fn drop(&mut self) {
+                if std::thread::panicking() {
+                    self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+        }
         std::thread::scope(|scope| {
             let early = scope.spawn(|| {
                 let t = Instant::now();
                 let run = problem.exact_early(n, params.exact_node_limit, solver, &cancel);
                 (run, t.elapsed().as_secs_f64())
             });
-            let h = Self::heuristics(problem, n, params, solver, false);
-            let proven = h.as_ref().ok().map(Heuristics::proven);
+            let guard = CancelOnUnwind(&cancel);
+            let heuristics = Self::heuristics(problem, n, params, solver, false);
+            drop(guard);
+            let proven = heuristics.as_ref().ok().map(Heuristics::proven);
             if !matches!(proven, Some(None)) {
                 cancel.store(true, std::sync::atomic::Ordering::Relaxed);
             }
-            let (run, solve_s) = early.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
-            let h = h?;
-            let exact = match proven.flatten() {
-                Some(outcome) => outcome,
+            let joined = early.join();
+            // As in the serial order: the heuristics' error first, and the solve (its error,
+            // or a panic) only where it is used.
+            let h = heuristics?;
+            let t = Instant::now();
+            let (exact, exact_time_s) = match proven.flatten() {
+                Some(outcome) => (outcome, t.elapsed().as_secs_f64()),
                 None => {
+                    let (run, solve_s) = joined.unwrap_or_else(|p| std::panic::resume_unwind(p));
                     let run = run?.ok_or_else(|| CoverError::Solver("the exact solve stopped while needed".into()))?;
-                    problem.exact_after(n, &h.local_search, run)?
+                    // The solve's own duration (most of it ran beside the heuristics).
+                    (problem.exact_after(n, &h.local_search, run)?, solve_s)
                 }
             };
-            // The early solve's own duration (most of it ran beside the heuristics).
-            Ok(Self::finish_counter(h, exact, solve_s, n, params, seen))
+            Ok(Self::finish_counter(h, exact, exact_time_s, n, params, seen))
         })
     }
 
