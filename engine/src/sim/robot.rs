@@ -346,22 +346,25 @@ fn step_all(
     mut events: Option<&mut Vec<EventKind>>,
     mut f: impl FnMut(&mut Estimator) -> Result<(), EstimatorError>,
 ) -> Result<(), EstimatorFailure> {
-    for (i, ((e, rejected), label)) in estimators.iter_mut().zip(rejected).zip(labels).enumerate() {
-        step(i, e, rejected, label, events.as_deref_mut(), &mut f)?;
+    for (i, (e, rejected)) in estimators.iter_mut().zip(rejected).enumerate() {
+        // The label is read only for a failure: each robot's labels live in an allocation of
+        // their own, and touching it at every step was a cache miss per robot and sample (the
+        // largest single cost of a 10 000-robot fleet's predicts after the filter itself).
+        step(i, e, rejected, events.as_deref_mut(), &mut f)
+            .map_err(|err| (labels.get(i).cloned().unwrap_or_default(), err))?;
     }
     Ok(())
 }
 
-/// One step `f` of estimator `i` (`label`): a numerical refusal is skipped and counted in
-/// `rejected`, a repair or a refusal noted in `events` (when given), anything else returned.
+/// One step `f` of estimator `i`: a numerical refusal is skipped and counted in `rejected`, a
+/// repair or a refusal noted in `events` (when given), anything else returned.
 fn step(
     i: usize,
     e: &mut Estimator,
     rejected: &mut u64,
-    label: &str,
     events: Option<&mut Vec<EventKind>>,
     f: impl FnOnce(&mut Estimator) -> Result<(), EstimatorError>,
-) -> Result<(), EstimatorFailure> {
+) -> Result<(), EstimatorError> {
     // The counts live in the estimator; compared only when a sink wants the events.
     let before = events.is_some().then(|| e.repairs());
     match f(e) {
@@ -385,7 +388,7 @@ fn step(
             }
             Ok(())
         }
-        Err(err) => Err((label.to_string(), err)),
+        Err(err) => Err(err),
     }
 }
 
