@@ -675,10 +675,7 @@ impl CoverProblem {
         solver: &dyn MilpSolver,
     ) -> Result<ExactOutcome, CoverError> {
         let milp = self.milp(n, start);
-        if milp.rows.is_empty() {
-            return Ok(ExactOutcome { best: Some(Vec::new()), lower_bound: 0, optimal: true, nodes: 0 });
-        }
-        let result = solver.solve(&milp, node_limit)?;
+        let result = if milp.rows.is_empty() { None } else { Some(solver.solve(&milp, node_limit)?) };
         self.exact_outcome(n, start, &milp.candidates, result, solver.name())
     }
 
@@ -697,11 +694,15 @@ impl CoverProblem {
         cancel: &AtomicBool,
     ) -> Result<Option<EarlyExact>, CoverError> {
         let milp = self.milp(n, &[]);
-        if milp.rows.is_empty() {
-            return Ok(Some(EarlyExact { candidates: milp.candidates, result: None, solver: solver.name() }));
-        }
-        let result = solver.solve_cancellable(&milp, node_limit, cancel)?;
-        Ok(result.map(|r| EarlyExact { candidates: milp.candidates, result: Some(r), solver: solver.name() }))
+        let result = if milp.rows.is_empty() {
+            None
+        } else {
+            match solver.solve_cancellable(&milp, node_limit, cancel)? {
+                Some(r) => Some(r),
+                None => return Ok(None),
+            }
+        };
+        Ok(Some(EarlyExact { candidates: milp.candidates, result, solver: solver.name() }))
     }
 
     /// [`CoverProblem::exact`] of `start` from the early solve `early` of the same problem and
@@ -710,21 +711,22 @@ impl CoverProblem {
     /// # Errors
     /// As [`CoverProblem::exact`].
     pub fn exact_after(&self, n: u32, start: &[u32], early: EarlyExact) -> Result<ExactOutcome, CoverError> {
-        match early.result {
-            None => Ok(ExactOutcome { best: Some(Vec::new()), lower_bound: 0, optimal: true, nodes: 0 }),
-            Some(result) => self.exact_outcome(n, start, &early.candidates, result, early.solver),
-        }
+        self.exact_outcome(n, start, &early.candidates, early.result, early.solver)
     }
 
-    /// The outcome of a solve (variable `j` is candidate `candidates[j]`) and the start.
+    /// The outcome of a solve (variable `j` is candidate `candidates[j]`; `None` for a program
+    /// without rows, which the empty cover meets) and the start.
     fn exact_outcome(
         &self,
         n: u32,
         start: &[u32],
         candidates: &[u32],
-        result: MilpResult,
+        result: Option<MilpResult>,
         solver: &str,
     ) -> Result<ExactOutcome, CoverError> {
+        let Some(result) = result else {
+            return Ok(ExactOutcome { best: Some(Vec::new()), lower_bound: 0, optimal: true, nodes: 0 });
+        };
         let found = result.best.map(|vars| {
             let mut chosen: Vec<u32> = vars.iter().map(|&j| candidates[j as usize]).collect();
             chosen.sort_unstable();
