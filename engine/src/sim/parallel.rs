@@ -167,24 +167,21 @@ struct Pool {
 /// spinning; an idle pool sleeps after this long.
 const SPIN: Duration = Duration::from_micros(200);
 
-/// Spins until `ready()` or [`SPIN`] has passed; returns whether `ready()` held. On a single
-/// core it returns at once: the thread it waits for could not run while it spins.
-fn spin_until(ready: impl Fn() -> bool) -> bool {
+/// Spins until `ready()` or [`SPIN`] has passed (the caller then checks under the lock). On a
+/// single core it returns at once: the thread it waits for could not run while it spins.
+fn spin_until(ready: impl Fn() -> bool) {
     static CORES: OnceLock<usize> = OnceLock::new();
     if *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get())) < 2 {
-        return ready();
+        return;
     }
     let started = Instant::now();
-    loop {
+    while started.elapsed() < SPIN {
         // The clock is read once every 64 checks: a check is a load and a pause.
         for _ in 0..64 {
             if ready() {
-                return true;
+                return;
             }
             std::hint::spin_loop();
-        }
-        if started.elapsed() >= SPIN {
-            return ready();
         }
     }
 }
