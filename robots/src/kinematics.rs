@@ -58,13 +58,22 @@ impl OdometryInput {
 
 /// `sin(u) / u`, accurate to full precision near 0.
 pub(crate) fn sinc(u: f64) -> f64 {
-    if u.abs() < 1e-3 {
-        // Taylor series; the first omitted term u^6/5040 is < 2e-22 here.
-        let u2 = u * u;
-        1.0 - u2 / 6.0 * (1.0 - u2 / 20.0)
-    } else {
-        u.sin() / u
-    }
+    if u.abs() < SINC_SERIES_BELOW { sinc_series(u) } else { u.sin() / u }
+}
+
+/// [`sinc`] of `u` from its sine, already at hand: the same number.
+fn sinc_with_sin(u: f64, sin_u: f64) -> f64 {
+    if u.abs() < SINC_SERIES_BELOW { sinc_series(u) } else { sin_u / u }
+}
+
+/// Below this `|u|`, [`sinc`] takes its series (the closed form loses digits to `0/0`).
+const SINC_SERIES_BELOW: f64 = 1e-3;
+
+/// Taylor series of `sin(u) / u`; for `|u| < 1e-3` the first omitted term `u^6/5040` is
+/// `< 2e-22`.
+fn sinc_series(u: f64) -> f64 {
+    let u2 = u * u;
+    1.0 - u2 / 6.0 * (1.0 - u2 / 20.0)
 }
 
 /// `d/du (sin(u) / u)`, accurate near 0 where the closed form cancels catastrophically.
@@ -667,38 +676,72 @@ impl Body {
         }
     }
 
-    /// [`Body::process_noise`] at the pose of `states[0]` followed by
-    /// [`Body::propagate_many`] of `states`, bit for bit, in one pass: for the unicycle the
-    /// sine and cosine of the first state's mid-arc heading and the chord factor are computed
-    /// once for both (the UKF's first sigma point is its prior mean, where `Q` is evaluated).
-    /// Returns `B E B^T`.
-    pub fn propagate_many_with_noise(&self, states: &mut [Vector3<f64>], input: &OdometryInput) -> Matrix3<f64> {
-        let Some(first) = states.first() else {
-            // Nothing to share; `process_noise` needs a pose, and an empty set has none.
-            return Matrix3::zeros();
-        };
-        let pose = Pose::from_vector(first);
+    /// A symmetric sigma set through the motion model, with `B E B^T` at its centre and the
+    /// sine and cosine of every propagated heading (what the UKF's circular mean needs):
+    /// everything its predict asks of the body, in one pass.
+    ///
+    /// `states[0]` is the centre; `states[1 + k]` and `states[1 + K + k]` (`K =
+    /// heading_offsets_rad.len()`) have the headings `theta_0 + d_k` and `theta_0 - d_k`
+    /// (mod 2 pi), `d_k = heading_offsets_rad[k]`; `trig` receives `(sin, cos)` of each
+    /// propagated heading. The noise is [`Body::process_noise`] at `states[0]`'s pose, bit for
+    /// bit, and the headings are [`Body::propagate_many`]'s.
+    ///
+    /// For the unicycle the sines and cosines come from `K + 2` `sin_cos` calls (5 for the
+    /// UKF's 7 points) instead of one per mid-arc and per final heading and one for the chord
+    /// factor (15): the centre's mid-arc heading `theta_0 + gamma/2`, the half turn `gamma/2`
+    /// (which also gives the chord factor) and the `d_k`; every other mid-arc and final heading
+    /// is one of them rotated by the angle-addition formulas. Positions therefore agree with
+    /// [`Body::propagate_many`] to rounding (a few ulp of the heading's sine and cosine), not
+    /// bit for bit. The FriWalk propagates each point on its own.
+    ///
+    /// # Panics
+    /// If `states.len() != 2 K + 1` or `trig.len() != states.len()` (a caller's bug).
+    pub fn propagate_sigmas_with_noise(
+        &self,
+        states: &mut [Vector3<f64>],
+        heading_offsets_rad: &[f64],
+        trig: &mut [(f64, f64)],
+        input: &OdometryInput,
+    ) -> Matrix3<f64> {
+        let k = heading_offsets_rad.len();
+        assert!(states.len() == 2 * k + 1 && trig.len() == states.len(), "a sigma set is a centre and K pairs");
+        let pose = Pose::from_vector(&states[0]);
         match self {
             Self::Unicycle(u) => {
                 let (l, r) = u.wheel_displacements(input);
                 let (s, gamma) = u.arc(l, r);
                 let half = 0.5 * gamma;
-                let sc = sinc(half);
+                let (sin_half, cos_half) = half.sin_cos();
+                let sc = sinc_with_sin(half, sin_half);
                 let chord = s * sc;
-                let (sin_phi, cos_phi) = (pose.theta_rad + half).sin_cos();
-                let (_, b) = u.wheel_jacobians(arc_jacobians_at(s, half, (sin_phi, cos_phi), sc));
+                let centre = (pose.theta_rad + half).sin_cos();
+                let (_, b) = u.wheel_jacobians(arc_jacobians_at(s, half, centre, sc));
                 let noise = b * u.input_covariance(input) * b.transpose();
-                // `arc_step_with_chord` of the first state, its sine and cosine reused.
-                states[0] = Pose::new(pose.x_m + chord * cos_phi, pose.y_m + chord * sin_phi, pose.theta_rad + gamma)
-                    .to_vector();
-                for x in &mut states[1..] {
-                    *x = arc_step_with_chord(&Pose::from_vector(x), chord, gamma).to_vector();
+                // One point along its arc from the sine and cosine of its mid-arc heading
+                // (`arc_step_with_chord` otherwise); the final heading's are those rotated by
+                // the second half turn.
+                let step = |x: &mut Vector3<f64>, (sin_phi, cos_phi): (f64, f64)| {
+                    let p = Pose::from_vector(x);
+                    *x = Pose::new(p.x_m + chord * cos_phi, p.y_m + chord * sin_phi, p.theta_rad + gamma).to_vector();
+                    (sin_phi * cos_half + cos_phi * sin_half, cos_phi * cos_half - sin_phi * sin_half)
+                };
+                trig[0] = step(&mut states[0], centre);
+                let (sin_0, cos_0) = centre;
+                for (j, d) in heading_offsets_rad.iter().enumerate() {
+                    let (sin_d, cos_d) = d.sin_cos();
+                    let plus = (sin_0 * cos_d + cos_0 * sin_d, cos_0 * cos_d - sin_0 * sin_d);
+                    let minus = (sin_0 * cos_d - cos_0 * sin_d, cos_0 * cos_d + sin_0 * sin_d);
+                    trig[1 + j] = step(&mut states[1 + j], plus);
+                    trig[1 + k + j] = step(&mut states[1 + k + j], minus);
                 }
                 noise
             }
             Self::FriWalk(_) => {
                 let noise = self.process_noise(&pose, input);
                 self.propagate_many(states, input);
+                for (t, x) in trig.iter_mut().zip(states.iter()) {
+                    *t = x[2].sin_cos();
+                }
                 noise
             }
         }
@@ -797,24 +840,34 @@ mod tests {
         (a.x_m - b.x_m).abs() < tol && (a.y_m - b.y_m).abs() < tol && wrap_angle(a.theta_rad - b.theta_rad).abs() < tol
     }
 
+    /// The sigma-set propagation against `process_noise` and `propagate_many`: the noise and
+    /// the headings bit for bit, the positions and the headings' sines and cosines (rotated
+    /// by the angle-addition formulas for the unicycle) to rounding, the FriWalk's bit for bit.
     #[test]
-    fn propagate_many_with_noise_equals_process_noise_then_propagate_many_bitwise() {
+    fn propagate_sigmas_with_noise_agrees_with_process_noise_and_propagate_many() {
         use rand::RngExt;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let bodies = [Body::Unicycle(unicycle()), Body::FriWalk(FriWalk::default())];
+        let (mut worst_position_m, mut worst_trig): (f64, f64) = (0.0, 0.0);
         for body in &bodies {
-            for _ in 0..500 {
-                let mut states: Vec<Vector3<f64>> = (0..7)
-                    .map(|_| {
-                        Vector3::new(
-                            rng.random::<f64>() * 20.0 - 10.0,
-                            rng.random::<f64>() * 20.0 - 10.0,
-                            rng.random::<f64>() * 8.0 - 4.0,
-                        )
-                    })
-                    .collect();
-                // The UKF's first point: the mean, heading wrapped.
-                states[0][2] = wrap_angle(states[0][2]);
+            for case in 0..2000 {
+                let centre = Vector3::new(
+                    rng.random::<f64>() * 20.0 - 10.0,
+                    rng.random::<f64>() * 20.0 - 10.0,
+                    wrap_angle(rng.random::<f64>() * 8.0 - 4.0),
+                );
+                // Offsets from rounding-small to several radians (a wide heading prior).
+                let scale = [1e-9, 1e-3, 0.1, 1.0, 3.0][case % 5];
+                let offsets: Vec<f64> = (0..3).map(|_| (rng.random::<f64>() * 2.0 - 1.0) * scale).collect();
+                let mut states = vec![centre; 7];
+                for (j, d) in offsets.iter().enumerate() {
+                    let xy = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0);
+                    states[1 + j] = centre + xy + Vector3::new(0.0, 0.0, *d);
+                    states[4 + j] = centre - xy - Vector3::new(0.0, 0.0, *d);
+                }
+                for s in &mut states {
+                    s[2] = wrap_angle(s[2]);
+                }
                 // Straight, gentle, sharp and pivoting turns (both sinc branches).
                 let turn = [0.0, 1e-5, 0.01, 0.5, 3.0][rng.random_range(0..5)];
                 let input = match body {
@@ -829,13 +882,27 @@ mod tests {
                 let expected_noise = body.process_noise(&Pose::from_vector(&states[0]), &input);
                 let mut expected = states.clone();
                 body.propagate_many(&mut expected, &input);
-                let noise = body.propagate_many_with_noise(&mut states, &input);
+                let mut trig = [(0.0, 0.0); 7];
+                let noise = body.propagate_sigmas_with_noise(&mut states, &offsets, &mut trig, &input);
                 assert_eq!(noise.map(f64::to_bits), expected_noise.map(f64::to_bits), "{input:?}");
-                for (a, b) in states.iter().zip(&expected) {
-                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{input:?}");
+                for ((a, b), (sin, cos)) in states.iter().zip(&expected).zip(trig) {
+                    assert_eq!(a[2].to_bits(), b[2].to_bits(), "heading, {input:?}");
+                    let (sin_b, cos_b) = b[2].sin_cos();
+                    worst_trig = worst_trig.max((sin - sin_b).abs()).max((cos - cos_b).abs());
+                    let off = (a[0] - b[0]).abs().max((a[1] - b[1]).abs());
+                    worst_position_m = worst_position_m.max(off);
+                    if matches!(body, Body::FriWalk(_)) {
+                        assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{input:?}");
+                    }
                 }
             }
         }
+        // The stored headings (sums, wrapped) are within a few ulp(pi) ~ 4.4e-16 of the angles
+        // the formulas rotate to (seen: 1.0e-15). Chords of at most a few centimetres make
+        // the sines' rounding ~1e-17 m; a coordinate of up to 10 m rounds at ulp(10) ~ 1.8e-15
+        // (seen: 8.9e-16).
+        assert!(worst_trig <= 2e-15, "sines and cosines off by {worst_trig}");
+        assert!(worst_position_m <= 4e-15, "positions off by {worst_position_m} m");
     }
 
     #[test]

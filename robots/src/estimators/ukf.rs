@@ -165,11 +165,13 @@ impl Ukf {
         check_odometry(input)?;
         let next = self.propagated.map_or(0, |k| 1 - k);
         let sigmas = &mut self.sigmas[next];
-        draw_into(&self.x, &self.p, self.spread, sigmas)?;
+        let offsets = draw_into(&self.x, &self.p, self.spread, sigmas)?;
         // `Q = B E B^T` at the prior mean, which is the first sigma point (heading wrapped,
-        // as the prior's): evaluated with that point's propagation, sharing its trigonometry.
-        let mut p = body.propagate_many_with_noise(sigmas, input);
-        let x = circular_mean(sigmas, &self.wm);
+        // as the prior's): evaluated with that point's propagation, sharing its trigonometry,
+        // as the points share theirs (they are the centre's heading plus or minus `offsets`).
+        let mut trig = [(0.0, 1.0); NS];
+        let mut p = body.propagate_sigmas_with_noise(sigmas, &offsets, &mut trig, input);
+        let x = circular_mean(sigmas, &trig, &self.wm);
         // FilterPy sums the outer products first and adds Q last; same order here.
         let mut acc = Matrix3::zeros();
         for (s, &w) in sigmas.iter().zip(&self.wc) {
@@ -482,20 +484,18 @@ fn add_weighted_outer(acc: &mut Matrix3<f64>, w: f64, r: &Vector3<f64>) {
 /// of `-R` instead: the same axis, on the side of the points. FilterPy takes `R` as it is
 /// (and then fails in the next Cholesky); with a heading variance below ~1 rad^2, as in any
 /// useful filter, the two agree bit for bit.
-fn circular_mean(points: &[Vector3<f64>; NS], wm: &[f64; NS]) -> Vector3<f64> {
+///
+/// `trig[k]` is `(sin, cos)` of `points[k]`'s heading (the propagation has them at hand).
+fn circular_mean(points: &[Vector3<f64>; NS], trig: &[(f64, f64); NS], wm: &[f64; NS]) -> Vector3<f64> {
     let (mut x, mut y, mut sin_sum, mut cos_sum) = (0.0, 0.0, 0.0, 0.0);
-    // The centre point's sine and cosine, kept for the side test below.
-    let mut centre = (0.0, 1.0);
-    for (k, (s, &w)) in points.iter().zip(wm).enumerate() {
+    for ((s, &(sin, cos)), &w) in points.iter().zip(trig).zip(wm) {
         x += s[0] * w;
         y += s[1] * w;
-        let (sin, cos) = s[2].sin_cos();
-        if k == 0 {
-            centre = (sin, cos);
-        }
         sin_sum += sin * w;
         cos_sum += cos * w;
     }
+    // The side test against the centre point's direction.
+    let centre = trig[0];
     if sin_sum * centre.0 + cos_sum * centre.1 < 0.0 {
         (sin_sum, cos_sum) = (-sin_sum, -cos_sum);
     }
@@ -509,13 +509,15 @@ fn draw(x: &Vector3<f64>, p: &Matrix3<f64>, spread: f64) -> Result<[Vector3<f64>
     Ok(out)
 }
 
-/// [`draw`] into `out`, which is left as it was when the square root fails.
+/// [`draw`] into `out`, which is left as it was when the square root fails. Returns the
+/// heading offsets `d_k` of the pairs: `out[k + 1]` and `out[N + k + 1]` have the headings
+/// `theta + d_k` and `theta - d_k`, wrapped.
 fn draw_into(
     x: &Vector3<f64>,
     p: &Matrix3<f64>,
     spread: f64,
     out: &mut [Vector3<f64>; NS],
-) -> Result<(), EstimatorError> {
+) -> Result<[f64; N], EstimatorError> {
     let scaled = p * spread;
     // nalgebra's `Cholesky::new(scaled).l()`, operation for operation, without its generic
     // dimension bookkeeping (this runs at every predict).
@@ -549,7 +551,7 @@ fn draw_into(
     for s in out.iter_mut() {
         s[2] = wrap_angle(s[2]);
     }
-    Ok(())
+    Ok(std::array::from_fn(|k| root[(2, k)]))
 }
 
 #[cfg(test)]
