@@ -91,21 +91,24 @@ impl ClearanceGrid {
         bottom + fy * (top - bottom)
     }
 
+    /// The 8 moves to a neighbouring cell, `(dx, dy, length in cells)`, orthogonal ones first:
+    /// the order of [`ClearanceGrid::neighbours`].
+    pub(crate) const STEPS: [(i64, i64, f64); 8] = [
+        (1, 0, 1.0),
+        (-1, 0, 1.0),
+        (0, 1, 1.0),
+        (0, -1, 1.0),
+        (1, 1, std::f64::consts::SQRT_2),
+        (-1, 1, std::f64::consts::SQRT_2),
+        (1, -1, std::f64::consts::SQRT_2),
+        (-1, -1, std::f64::consts::SQRT_2),
+    ];
+
     /// The 8 neighbours of cell `i` that exist, with their step length in cells (1 or sqrt 2),
-    /// orthogonal ones first.
+    /// in [`ClearanceGrid::STEPS`]'s order.
     pub(crate) fn neighbours(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
-        const STEPS: [(i64, i64, f64); 8] = [
-            (1, 0, 1.0),
-            (-1, 0, 1.0),
-            (0, 1, 1.0),
-            (0, -1, 1.0),
-            (1, 1, std::f64::consts::SQRT_2),
-            (-1, 1, std::f64::consts::SQRT_2),
-            (1, -1, std::f64::consts::SQRT_2),
-            (-1, -1, std::f64::consts::SQRT_2),
-        ];
         let (ix, iy) = ((i % self.nx) as i64, (i / self.nx) as i64);
-        STEPS.iter().filter_map(move |&(dx, dy, len)| {
+        Self::STEPS.iter().filter_map(move |&(dx, dy, len)| {
             let (jx, jy) = (ix + dx, iy + dy);
             (jx >= 0 && jy >= 0 && jx < self.nx as i64 && jy < self.ny as i64)
                 .then(|| (jy as usize * self.nx + jx as usize, len))

@@ -344,8 +344,14 @@ pub struct PathPlanner<'w> {
     grid: ClearanceGrid,
     /// Cells whose clearance admits the robot (with the planning margin).
     free: Vec<bool>,
-    /// Per-cell cost multiplier (>= 1).
-    weight: Vec<f64>,
+    /// Per cell, the cost of the move to each of its 8 neighbours in
+    /// [`ClearanceGrid::neighbours`]'s order ([`UNREACHED`]: no such move), computed once:
+    /// every search and descent reads moves from here instead of recomputing them.
+    steps: std::sync::Arc<[[u32; 8]]>,
+    /// Cell index offsets of the 8 neighbours, in the same order.
+    offsets: [isize; 8],
+    /// The largest move cost in `steps` (0 without moves): the span of the bucket queue.
+    max_step: u32,
     /// Door points of all rooms, and per room the indices of its doors.
     doors: Vec<[f64; 2]>,
     room_doors: Vec<Vec<usize>>,
@@ -364,19 +370,22 @@ const UNREACHED: u32 = u32::MAX;
 const COST_PER_CELL: f64 = 100.0;
 
 impl<'w> PathPlanner<'w> {
-    /// Builds the clearance grid of `world` (about 50 ms for the 60 x 40 m floor at 0.1 m; each
-    /// door's cost field, about 30 ms, is computed when a route first uses it).
+    /// Builds the clearance grid of `world` and its move costs (about 60 ms for the 60 x 40 m
+    /// floor at 0.1 m; each door's cost field, about 15 ms, is computed when a route first
+    /// uses it).
     pub fn new(world: &'w World, config: &PlannerConfig) -> Result<PathPlanner<'w>, PathGenError> {
         config.check()?;
         let grid = ClearanceGrid::build(world, config.cell_m)?;
         let r_plan = config.robot_radius_m + PLAN_MARGIN_M;
         let free: Vec<bool> = grid.clearance.iter().map(|&c| c >= r_plan).collect();
         let span = config.preferred_clearance_m - r_plan;
-        let weight = grid
+        let weight: Vec<f64> = grid
             .clearance
             .iter()
             .map(|&c| 1.0 + config.clearance_penalty * ((config.preferred_clearance_m - c) / span).clamp(0.0, 1.0))
             .collect();
+        let (steps, offsets) = Self::step_costs(&grid, &free, &weight);
+        let max_step = steps.iter().flatten().filter(|&&c| c != UNREACHED).max().copied().unwrap_or(0);
         let mut doors = Vec::new();
         let mut room_doors = Vec::new();
         for room in world.rooms() {
@@ -393,7 +402,9 @@ impl<'w> PathPlanner<'w> {
             config: config.clone(),
             grid,
             free,
-            weight,
+            steps: steps.into(),
+            offsets,
+            max_step,
             doors,
             room_doors,
             fields,
@@ -566,43 +577,81 @@ impl<'w> PathPlanner<'w> {
         Ok(cells)
     }
 
-    /// Free neighbours of `i` with the cost of the move; diagonal moves need both orthogonal
-    /// cells free (no corner cutting).
-    fn moves(&self, i: usize) -> impl Iterator<Item = (usize, u32)> + '_ {
-        let nx = self.grid.nx;
-        self.grid.neighbours(i).filter_map(move |(j, len)| {
-            if !self.free[j] {
-                return None;
-            }
-            if len > 1.0 {
-                let (ix, iy, jx, jy) = (i % nx, i / nx, j % nx, j / nx);
-                if !self.free[iy * nx + jx] || !self.free[jy * nx + ix] {
-                    return None;
+    /// Every cell's move costs (see [`PathPlanner::steps`]) and the index offset of each move:
+    /// a move to a free neighbour costs its length times the mean weight of the two cells, in
+    /// [`COST_PER_CELL`] units, rounded; diagonal moves need both orthogonal cells free (no
+    /// corner cutting).
+    fn step_costs(grid: &ClearanceGrid, free: &[bool], weight: &[f64]) -> (Vec<[u32; 8]>, [isize; 8]) {
+        let nx = grid.nx;
+        let offsets = ClearanceGrid::STEPS.map(|(dx, dy, _)| dy as isize * nx as isize + dx as isize);
+        let mut steps = vec![[UNREACHED; 8]; grid.len()];
+        for (i, costs) in steps.iter_mut().enumerate() {
+            let (ix, iy) = ((i % nx) as i64, (i / nx) as i64);
+            for (slot, &(dx, dy, len)) in ClearanceGrid::STEPS.iter().enumerate() {
+                let (jx, jy) = (ix + dx, iy + dy);
+                if jx < 0 || jy < 0 || jx >= nx as i64 || jy >= grid.ny as i64 {
+                    continue;
+                }
+                let (jx, jy) = (jx as usize, jy as usize);
+                let j = jy * nx + jx;
+                let corners_free = len <= 1.0 || (free[iy as usize * nx + jx] && free[jy * nx + ix as usize]);
+                if free[j] && corners_free {
+                    let cost = COST_PER_CELL * len * 0.5 * (weight[i] + weight[j]);
+                    costs[slot] = cost.round() as u32;
                 }
             }
-            let cost = COST_PER_CELL * len * 0.5 * (self.weight[i] + self.weight[j]);
-            Some((j, cost.round() as u32))
-        })
+        }
+        (steps, offsets)
+    }
+
+    /// Free neighbours of `i` with the cost of the move (see [`PathPlanner::step_costs`]), in
+    /// [`ClearanceGrid::neighbours`]'s order.
+    fn moves(&self, i: usize) -> impl Iterator<Item = (usize, u32)> + '_ {
+        self.steps[i]
+            .iter()
+            .zip(self.offsets)
+            .filter(|(c, _)| **c != UNREACHED)
+            .map(move |(&c, off)| (i.wrapping_add_signed(off), c))
     }
 
     /// Cost to reach `src` from every cell (the graph is symmetric).
+    ///
+    /// Dijkstra with a bucket queue (Dial's): the costs are small positive integers, so the
+    /// cells waiting at distance `d` sit in bucket `d mod (c_max + 1)`, and the buckets are
+    /// taken in order of distance. A shortest-path field is the same whatever order the
+    /// search settles equal distances in, so this is the field a binary heap gives (a test
+    /// compares the two), without the heap's `log n` per move.
     fn dijkstra(&self, src: usize) -> Vec<u32> {
         let mut dist = vec![UNREACHED; self.grid.len()];
-        let mut heap = BinaryHeap::new();
+        let span = self.max_step as usize + 1;
+        let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); span];
         dist[src] = 0;
-        heap.push(Reverse((0u32, src as u32)));
-        while let Some(Reverse((d, i))) = heap.pop() {
-            let i = i as usize;
-            if d > dist[i] {
-                continue;
-            }
-            for (j, c) in self.moves(i) {
-                let nd = d + c;
-                if nd < dist[j] {
-                    dist[j] = nd;
-                    heap.push(Reverse((nd, j as u32)));
+        buckets[0].push(src as u32);
+        let mut pending = 1usize;
+        let mut d = 0u32;
+        while pending > 0 {
+            let slot = d as usize % span;
+            while let Some(i) = buckets[slot].pop() {
+                pending -= 1;
+                let i = i as usize;
+                if dist[i] != d {
+                    // Reached more cheaply after it was queued here.
+                    continue;
+                }
+                for (&c, off) in self.steps[i].iter().zip(self.offsets) {
+                    if c == UNREACHED {
+                        continue;
+                    }
+                    let j = i.wrapping_add_signed(off);
+                    let nd = d + c;
+                    if nd < dist[j] {
+                        dist[j] = nd;
+                        buckets[nd as usize % span].push(j as u32);
+                        pending += 1;
+                    }
                 }
             }
+            d += 1;
         }
         dist
     }
@@ -812,6 +861,57 @@ impl<'w> PathPlanner<'w> {
 mod tests {
     use super::*;
     use crate::map::{Bounds, Room, Wall, WorldMap};
+
+    /// The cost fields against a reference: moves computed from the clearance grid at every
+    /// visit (the planner's rule, written out again) and a binary-heap Dijkstra. Every door
+    /// of the built-in floor (the thesis-size placement's world) and of `two_rooms`.
+    #[test]
+    fn cost_fields_equal_a_binary_heap_search_over_recomputed_moves() {
+        for world in [World::builtin("floor").unwrap(), two_rooms()] {
+            let config = PlannerConfig::default();
+            let planner = PathPlanner::new(&world, &config).unwrap();
+            let (grid, free) = (&planner.grid, &planner.free);
+            let r_plan = config.robot_radius_m + PLAN_MARGIN_M;
+            let span = config.preferred_clearance_m - r_plan;
+            let weight = |i: usize| {
+                1.0 + config.clearance_penalty
+                    * ((config.preferred_clearance_m - grid.clearance[i]) / span).clamp(0.0, 1.0)
+            };
+            let moves = |i: usize| {
+                let nx = grid.nx;
+                grid.neighbours(i)
+                    .filter(move |&(j, len)| {
+                        free[j] && (len <= 1.0 || (free[(i / nx) * nx + j % nx] && free[(j / nx) * nx + i % nx]))
+                    })
+                    .map(move |(j, len)| (j, (COST_PER_CELL * len * 0.5 * (weight(i) + weight(j))).round() as u32))
+                    .collect::<Vec<_>>()
+            };
+            for i in (0..grid.len()).step_by(7) {
+                assert_eq!(planner.moves(i).collect::<Vec<_>>(), moves(i), "cell {i}");
+            }
+            let doors: Vec<usize> =
+                planner.doors.iter().filter_map(|&d| grid.cell_of(d).filter(|&c| free[c])).collect();
+            assert!(!doors.is_empty());
+            for src in doors {
+                let mut dist = vec![UNREACHED; grid.len()];
+                let mut heap = BinaryHeap::new();
+                dist[src] = 0;
+                heap.push(Reverse((0u32, src)));
+                while let Some(Reverse((d, i))) = heap.pop() {
+                    if d > dist[i] {
+                        continue;
+                    }
+                    for (j, c) in moves(i) {
+                        if d + c < dist[j] {
+                            dist[j] = d + c;
+                            heap.push(Reverse((d + c, j)));
+                        }
+                    }
+                }
+                assert!(dist == planner.dijkstra(src), "{}: the field of cell {src}", world.name());
+            }
+        }
+    }
 
     /// Two 5 x 4 m rooms side by side, joined by a 1 m door in the wall x = 5.
     fn two_rooms() -> World {
