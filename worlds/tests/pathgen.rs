@@ -7,8 +7,8 @@ use std::sync::OnceLock;
 
 use locus_worlds::candidates::{lattice, spacing_for_sda};
 use locus_worlds::pathgen::{
-    CorridorSpec, PathGenError, SocialForceParams, corridor_straight_paths, planner_paths, sample_poses,
-    social_force_paths,
+    CorridorSpec, Endpoints, PathGenError, PathPlanner, PlannerConfig, SocialForceParams, corridor_straight_paths,
+    planner_paths, sample_poses, social_force_paths,
 };
 use locus_worlds::{RecordedPath, World};
 use rand::{Rng, SeedableRng};
@@ -219,6 +219,11 @@ fn planner_paths_are_reproducible_per_seed_and_per_index() {
     assert_eq!(again[..], floor_paths()[..10], "path k depends on (seed, k) only");
     let other = planner_paths(w, 10, 12, 1.0, DT_S).unwrap();
     assert!(other.iter().zip(&again).all(|(a, b)| a != b), "another seed gives other paths");
+    // One planner for several sets (a study's training and validation paths): the same paths
+    // as a fresh planner per set, whichever set builds the door fields.
+    let planner = PathPlanner::new(w, &PlannerConfig::default()).unwrap();
+    assert_eq!(planner.paths_between(10, 12, 1.0, DT_S, &Endpoints::Rooms).unwrap(), other);
+    assert_eq!(planner.paths_between(10, 11, 1.0, DT_S, &Endpoints::Rooms).unwrap(), again);
 }
 
 #[test]

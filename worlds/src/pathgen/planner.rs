@@ -199,6 +199,19 @@ pub fn planner_paths_between(
     config: &PlannerConfig,
     endpoints: &Endpoints,
 ) -> Result<Vec<RecordedPath>, PathGenError> {
+    check_request(world, speed_mps, dt_s, config, endpoints)?;
+    PathPlanner::new(world, config)?.paths_between(count, seed, speed_mps, dt_s, endpoints)
+}
+
+/// The checks of [`planner_paths_between`]'s arguments other than the planner's own, in the
+/// order their errors are reported.
+fn check_request(
+    world: &World,
+    speed_mps: f64,
+    dt_s: f64,
+    config: &PlannerConfig,
+    endpoints: &Endpoints,
+) -> Result<(), PathGenError> {
     check_positive("speed_mps", speed_mps)?;
     check_positive("dt_s", dt_s)?;
     config.check()?;
@@ -229,110 +242,7 @@ pub fn planner_paths_between(
             }
         }
     }
-    let planner = PathPlanner::new(world, config)?;
-    // Path k depends on (seed, k) alone and the planner's lazily built fields are the same
-    // whoever builds them first, so the paths are planned on a few workers taking the next
-    // index in turn; the results are put back in index order, and a failure is the one of
-    // the lowest index that failed (what a sequential loop would have reported).
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 8).min(count.max(1));
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    // Lowest failed index so far: workers skip the indices above it.
-    let failed = std::sync::atomic::AtomicUsize::new(usize::MAX);
-    let plan_one = |k: usize| -> Result<RecordedPath, PathGenError> {
-        let mut rng = stream(seed, k as u64);
-        let mut last = String::new();
-        for _ in 0..config.max_attempts {
-            let (start, goal, rooms) = match endpoints {
-                Endpoints::Rooms => {
-                    let a = index_below(&mut rng, n_rooms);
-                    let mut b = index_below(&mut rng, n_rooms - 1);
-                    if b >= a {
-                        b += 1;
-                    }
-                    let (Some(start), Some(goal)) =
-                        (planner.draw_in_room(a, &mut rng), planner.draw_in_room(b, &mut rng))
-                    else {
-                        last = format!(
-                            "no point with clearance >= {} m found in {ROOM_DRAWS} draws in room `{}` or `{}`",
-                            config.endpoint_clearance_m,
-                            world.rooms()[a].name,
-                            world.rooms()[b].name
-                        );
-                        continue;
-                    };
-                    (start, goal, Some((a, b)))
-                }
-                Endpoints::FreeSpace { min_distance_m } => {
-                    let Some((start, goal)) = planner.draw_free_pair(*min_distance_m, &mut rng) else {
-                        last = format!(
-                            "no start and goal {min_distance_m} m apart with clearance >= {} m found in \
-                             {FREE_SPACE_DRAWS} draws on the travelled floor",
-                            config.endpoint_clearance_m
-                        );
-                        continue;
-                    };
-                    (start, goal, None)
-                }
-                Endpoints::Goals(goals) => {
-                    let a = index_below(&mut rng, goals.len());
-                    let mut b = index_below(&mut rng, goals.len() - 1);
-                    if b >= a {
-                        b += 1;
-                    }
-                    (goals[a], goals[b], None)
-                }
-            };
-            match planner.route(start, goal, rooms).and_then(|r| planner.walk(k as u32, &r, speed_mps, dt_s)) {
-                Ok(path) => return Ok(path),
-                Err(reason) => last = reason,
-            }
-        }
-        Err(PathGenError::PlanningFailed {
-            world: world.name().to_string(),
-            path_index: k,
-            attempts: config.max_attempts,
-            reason: last,
-        })
-    };
-    let mut slots: Vec<Option<Result<RecordedPath, PathGenError>>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut done = Vec::new();
-                    loop {
-                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if k >= count || k > failed.load(std::sync::atomic::Ordering::Relaxed) {
-                            break;
-                        }
-                        let result = plan_one(k);
-                        if result.is_err() {
-                            failed.fetch_min(k, std::sync::atomic::Ordering::Relaxed);
-                        }
-                        done.push((k, result));
-                    }
-                    done
-                })
-            })
-            .collect();
-        let mut slots: Vec<Option<Result<RecordedPath, PathGenError>>> = (0..count).map(|_| None).collect();
-        for h in handles {
-            for (k, r) in h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)) {
-                slots[k] = Some(r);
-            }
-        }
-        slots
-    });
-    let mut paths = Vec::with_capacity(count);
-    for slot in slots.iter_mut() {
-        // Indices are taken in increasing order, so every index below the lowest failure was
-        // planned: the first empty slot comes after the first error.
-        match slot.take() {
-            Some(Ok(p)) => paths.push(p),
-            Some(Err(e)) => return Err(e),
-            None => break,
-        }
-    }
-    Ok(paths)
+    Ok(())
 }
 
 /// A planner over one world: the clearance grid and the door fields are built once and reused
@@ -410,6 +320,128 @@ impl<'w> PathPlanner<'w> {
             fields,
             travelled: std::sync::Arc::new(OnceLock::new()),
         })
+    }
+
+    /// [`planner_paths_between`] on this planner: its grid, move costs and door fields
+    /// (computed once, on first use) serve every call, e.g. a study's training and validation
+    /// sets in one world. The same paths as [`planner_paths_between`] with this planner's
+    /// world and configuration.
+    ///
+    /// Errors: as [`planner_paths_between`].
+    pub fn paths_between(
+        &self,
+        count: usize,
+        seed: u64,
+        speed_mps: f64,
+        dt_s: f64,
+        endpoints: &Endpoints,
+    ) -> Result<Vec<RecordedPath>, PathGenError> {
+        let (world, config) = (self.world, &self.config);
+        check_request(world, speed_mps, dt_s, config, endpoints)?;
+        let n_rooms = world.rooms().len();
+        // Path k depends on (seed, k) alone and the planner's lazily built fields are the same
+        // whoever builds them first, so the paths are planned on a few workers taking the next
+        // index in turn; the results are put back in index order, and a failure is the one of
+        // the lowest index that failed (what a sequential loop would have reported).
+        let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 8).min(count.max(1));
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        // Lowest failed index so far: workers skip the indices above it.
+        let failed = std::sync::atomic::AtomicUsize::new(usize::MAX);
+        let plan_one = |k: usize| -> Result<RecordedPath, PathGenError> {
+            let mut rng = stream(seed, k as u64);
+            let mut last = String::new();
+            for _ in 0..config.max_attempts {
+                let (start, goal, rooms) = match endpoints {
+                    Endpoints::Rooms => {
+                        let a = index_below(&mut rng, n_rooms);
+                        let mut b = index_below(&mut rng, n_rooms - 1);
+                        if b >= a {
+                            b += 1;
+                        }
+                        let (Some(start), Some(goal)) =
+                            (self.draw_in_room(a, &mut rng), self.draw_in_room(b, &mut rng))
+                        else {
+                            last = format!(
+                                "no point with clearance >= {} m found in {ROOM_DRAWS} draws in room `{}` or `{}`",
+                                config.endpoint_clearance_m,
+                                world.rooms()[a].name,
+                                world.rooms()[b].name
+                            );
+                            continue;
+                        };
+                        (start, goal, Some((a, b)))
+                    }
+                    Endpoints::FreeSpace { min_distance_m } => {
+                        let Some((start, goal)) = self.draw_free_pair(*min_distance_m, &mut rng) else {
+                            last = format!(
+                                "no start and goal {min_distance_m} m apart with clearance >= {} m found in \
+                                 {FREE_SPACE_DRAWS} draws on the travelled floor",
+                                config.endpoint_clearance_m
+                            );
+                            continue;
+                        };
+                        (start, goal, None)
+                    }
+                    Endpoints::Goals(goals) => {
+                        let a = index_below(&mut rng, goals.len());
+                        let mut b = index_below(&mut rng, goals.len() - 1);
+                        if b >= a {
+                            b += 1;
+                        }
+                        (goals[a], goals[b], None)
+                    }
+                };
+                match self.route(start, goal, rooms).and_then(|r| self.walk(k as u32, &r, speed_mps, dt_s)) {
+                    Ok(path) => return Ok(path),
+                    Err(reason) => last = reason,
+                }
+            }
+            Err(PathGenError::PlanningFailed {
+                world: world.name().to_string(),
+                path_index: k,
+                attempts: config.max_attempts,
+                reason: last,
+            })
+        };
+        let mut slots: Vec<Option<Result<RecordedPath, PathGenError>>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers)
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut done = Vec::new();
+                        loop {
+                            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            if k >= count || k > failed.load(std::sync::atomic::Ordering::Relaxed) {
+                                break;
+                            }
+                            let result = plan_one(k);
+                            if result.is_err() {
+                                failed.fetch_min(k, std::sync::atomic::Ordering::Relaxed);
+                            }
+                            done.push((k, result));
+                        }
+                        done
+                    })
+                })
+                .collect();
+            let mut slots: Vec<Option<Result<RecordedPath, PathGenError>>> = (0..count).map(|_| None).collect();
+            for h in handles {
+                for (k, r) in h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)) {
+                    slots[k] = Some(r);
+                }
+            }
+            slots
+        });
+        let mut paths = Vec::with_capacity(count);
+        for slot in slots.iter_mut() {
+            // Indices are taken in increasing order, so every index below the lowest failure was
+            // planned: the first empty slot comes after the first error.
+            match slot.take() {
+                Some(Ok(p)) => paths.push(p),
+                Some(Err(e)) => return Err(e),
+                None => break,
+            }
+        }
+        Ok(paths)
     }
 
     /// Plans from `start` to `goal` and walks the route at `speed_mps`, sampled every `dt_s`,

@@ -182,25 +182,37 @@ pub struct RunRecord {
     pub numerics: Numerics,
 }
 
-fn generate_paths(
-    world: &locus_worlds::World,
+/// The paths of `set` (at most `cap`), sampled every `dt_s`.
+///
+/// `planner` is the planner of `world` for planner sets, built by the first one that needs it
+/// and reused by the next (its door fields are the same for every set in the world).
+fn generate_paths<'w>(
+    world: &'w locus_worlds::World,
     set: &PathSet,
     seed: u64,
     dt_s: f64,
     cap: Option<usize>,
+    planner: &mut Option<pathgen::PathPlanner<'w>>,
 ) -> std::result::Result<Vec<RecordedPath>, String> {
     let capped = |n: usize| cap.map_or(n, |c| n.min(c));
     match set {
-        PathSet::Planner { count, speed_mps, seed_offset, endpoints } => pathgen::planner_paths_between(
-            world,
-            capped(*count),
-            seed.wrapping_add(*seed_offset),
-            *speed_mps,
-            dt_s,
-            &pathgen::PlannerConfig::default(),
-            &endpoints.to_pathgen(),
-        )
-        .map_err(|e| e.to_string()),
+        PathSet::Planner { count, speed_mps, seed_offset, endpoints } => {
+            let planner = match planner {
+                Some(p) => p,
+                None => planner.insert(
+                    pathgen::PathPlanner::new(world, &pathgen::PlannerConfig::default()).map_err(|e| e.to_string())?,
+                ),
+            };
+            planner
+                .paths_between(
+                    capped(*count),
+                    seed.wrapping_add(*seed_offset),
+                    *speed_mps,
+                    dt_s,
+                    &endpoints.to_pathgen(),
+                )
+                .map_err(|e| e.to_string())
+        }
         PathSet::Corridor { count, room, margin_m, speed_mps } => {
             let c = CorridorSpec::from_room(world, room).map_err(|e| e.to_string())?;
             pathgen::corridor_straight_paths(
@@ -407,6 +419,7 @@ impl Placement {
         let t0 = Instant::now();
         let located = |field: &str, m: String| -> Error { prepared.loaded.locate(InputError::field(field, m)).into() };
         check_path_sets(world, params).map_err(|e| prepared.loaded.locate(e))?;
+        let mut planner = None;
         let (paths, mut validation) = match &params.paths {
             PathSet::Recorded { train } => {
                 let all: Vec<RecordedPath> = prepared
@@ -423,12 +436,13 @@ impl Placement {
                 let (a, b) = train_test_split(all, train, exp.seed);
                 (a, b)
             }
-            set => {
-                (generate_paths(world, set, exp.seed, dt_s, cap).map_err(|m| located("study.paths", m))?, Vec::new())
-            }
+            set => (
+                generate_paths(world, set, exp.seed, dt_s, cap, &mut planner).map_err(|m| located("study.paths", m))?,
+                Vec::new(),
+            ),
         };
         if let Some(v) = &params.validation {
-            validation = generate_paths(world, v, exp.seed.wrapping_add(1_000_003), dt_s, cap)
+            validation = generate_paths(world, v, exp.seed.wrapping_add(1_000_003), dt_s, cap, &mut planner)
                 .map_err(|m| located("study.validation", m))?;
         }
         if paths.is_empty() {
