@@ -51,6 +51,7 @@ pub struct PathClauses {
 }
 
 /// Everything the generator needs about the platform.
+#[derive(Clone, Copy)]
 pub struct Platform<'a> {
     /// Odometry model (its input covariance `E` and period).
     pub body: &'a Body,
@@ -451,8 +452,32 @@ pub fn path_clauses_cached(
     path: &RecordedPath,
     sight: &mut SightCache<'_>,
 ) -> PathClauses {
-    let stride = ((SCAN_STRIDE_S / platform.dt_s).floor() as usize).max(1);
-    path_clauses_with_stride(world, platform, index, path, stride, true, sight)
+    path_clauses_each(world, std::slice::from_ref(platform), index, path, sight).remove(0)
+}
+
+/// [`path_clauses_cached`] for several platforms that differ only in their RGB-D camera and
+/// `xi` (a study's configurations with and without it): what the landmark camera sees and the
+/// odometry along the path are computed once for all of them. The clauses of each are those
+/// of [`path_clauses_cached`] with it.
+///
+/// # Panics
+/// If `platforms` is empty, or two of them have different bodies, landmark cameras or sample
+/// periods (a caller's bug).
+pub fn path_clauses_each(
+    world: &World,
+    platforms: &[Platform<'_>],
+    index: &LandmarkIndex,
+    path: &RecordedPath,
+    sight: &mut SightCache<'_>,
+) -> Vec<PathClauses> {
+    let first = &platforms[0];
+    assert!(
+        platforms.iter().all(|p| p.body == first.body && p.camera == first.camera && p.dt_s == first.dt_s),
+        "platforms sharing a path view share the body, landmark camera and sample period"
+    );
+    let stride = ((SCAN_STRIDE_S / first.dt_s).floor() as usize).max(1);
+    let view = PathView::new(first, index, path, sight);
+    platforms.iter().map(|p| view.clauses(world, p, index, stride, true)).collect()
 }
 
 /// Candidates in view at every sample, flattened: sample `j` sees
@@ -470,7 +495,7 @@ impl Visible {
 
 /// [`path_clauses`] with an explicit scan stride in samples, and whether the NBE scan skips
 /// the probes [`Certify`] proves below the target (the same clauses, fewer probes).
-#[allow(clippy::too_many_arguments)]
+#[cfg(test)]
 fn path_clauses_with_stride(
     world: &World,
     platform: &Platform<'_>,
@@ -480,172 +505,207 @@ fn path_clauses_with_stride(
     certify: bool,
     sight: &mut SightCache<'_>,
 ) -> PathClauses {
-    let poses = sample_poses(path);
-    let n_samples = poses.len();
-    let mut out = PathClauses::default();
-    if n_samples < 2 {
-        return out;
-    }
-    // Candidates in view at every sample; line of sight through the cache (the camera moves
-    // a few centimetres between samples, so most answers are reused).
-    let mut visible = Visible { offsets: Vec::with_capacity(n_samples + 1), items: Vec::new() };
-    visible.offsets.push(0);
-    let mut buf = Vec::new();
-    for p in &poses {
-        platform.camera.visible_with(index, p, &mut buf, |i, origin, q| sight.line_of_sight(i, origin, q));
-        visible.items.extend_from_slice(&buf);
-        visible.offsets.push(visible.items.len());
-    }
-    // Sorted and distinct by marking (a sort of every sighting cost more than the scan).
-    let mut marked = vec![false; index.points().len()];
-    for &c in &visible.items {
-        marked[c as usize] = true;
-    }
-    out.seen = (0..marked.len() as u32).filter(|&c| marked[c as usize]).collect();
-    // Step inputs and their process noise along the (true) path.
-    let dt: Vec<f64> = path.samples.windows(2).map(|w| (w[1].t_s - w[0].t_s).max(1e-9)).collect();
-    let inputs: Vec<_> =
-        (0..n_samples - 1).map(|j| platform.body.true_input(&poses[j], &poses[j + 1], dt[j])).collect();
-    let lin: Vec<(Matrix3<f64>, Matrix3<f64>)> =
-        (0..n_samples - 1).map(|j| platform.body.linearize(&poses[j], &inputs[j])).collect();
-    let n = platform.camera.covariance.matrix();
-    let xi = platform.xi_m;
+    PathView::new(platform, index, path, sight).clauses(world, platform, index, stride, certify)
+}
 
-    // The first k > s with u_p(P(s -> k)) > xi, if any.
-    let mut violation: Box<dyn FnMut(usize) -> Option<usize>> = match platform.rgbd {
-        None => {
-            let noise: Vec<Matrix3<f64>> = lin.iter().map(|(_, q)| *q).collect();
-            let prefix = Prefix::new(&poses, &noise);
-            let cert = if certify { Certify::new(&poses, &noise, &n) } else { None };
-            // `u_p > xi` as `u_p^2 >= threshold` (exactly the same verdicts).
-            let threshold = sqrt_over_threshold(xi);
-            let mut guess = 0usize;
-            Box::new(move |s: usize| {
-                let start = prefix.start(&n, s);
-                first_violation(&prefix, &start, threshold?, s, stride, n_samples, cert.as_ref(), &mut guess)
-            })
+/// What clause generation needs of a path that does not depend on the RGB-D camera or `xi`:
+/// its poses, the landmark candidates in view at each, and the odometry between them.
+struct PathView {
+    poses: Vec<Pose>,
+    visible: Visible,
+    /// Candidates seen anywhere along the path, ascending.
+    seen: Vec<u32>,
+    /// Per step, `(I + dG/dp, B E B^T)` along the (true) path.
+    lin: Vec<(Matrix3<f64>, Matrix3<f64>)>,
+}
+
+impl PathView {
+    fn new(platform: &Platform<'_>, index: &LandmarkIndex, path: &RecordedPath, sight: &mut SightCache<'_>) -> Self {
+        let poses = sample_poses(path);
+        let n_samples = poses.len();
+        let mut visible = Visible { offsets: Vec::with_capacity(n_samples + 1), items: Vec::new() };
+        visible.offsets.push(0);
+        if n_samples < 2 {
+            return Self { poses, visible, seen: Vec::new(), lin: Vec::new() };
         }
-        Some(rgbd) => {
-            // Wall measurements available at every sample (model, H at the true pose, R).
-            let faces = WallFaces::new(world);
-            // With `H^T` once per sample instead of twice per start and step (a transpose is
-            // exact: the same products).
-            let walls: Vec<Option<WallStep>> = poses
-                .iter()
-                .map(|p| {
-                    let w = rgbd.visible_walls_in(world, &faces, p);
-                    if w.is_empty() {
-                        return None;
-                    }
-                    let m = rgbd.model(&w);
-                    let x = nalgebra::Vector3::new(p.x_m, p.y_m, p.theta_rad);
-                    let h = m.jacobian(&x);
-                    Some((h.transpose(), h, m.noise_covariance()))
+        // Candidates in view at every sample; line of sight through the cache (the camera
+        // moves a few centimetres between samples, so most answers are reused).
+        let mut buf = Vec::new();
+        for p in &poses {
+            platform.camera.visible_with(index, p, &mut buf, |i, origin, q| sight.line_of_sight(i, origin, q));
+            visible.items.extend_from_slice(&buf);
+            visible.offsets.push(visible.items.len());
+        }
+        // Sorted and distinct by marking (a sort of every sighting cost more than the scan).
+        let mut marked = vec![false; index.points().len()];
+        for &c in &visible.items {
+            marked[c as usize] = true;
+        }
+        let seen = (0..marked.len() as u32).filter(|&c| marked[c as usize]).collect();
+        // Step inputs and their process noise along the (true) path.
+        let dt: Vec<f64> = path.samples.windows(2).map(|w| (w[1].t_s - w[0].t_s).max(1e-9)).collect();
+        let inputs: Vec<_> =
+            (0..n_samples - 1).map(|j| platform.body.true_input(&poses[j], &poses[j + 1], dt[j])).collect();
+        let lin = (0..n_samples - 1).map(|j| platform.body.linearize(&poses[j], &inputs[j])).collect();
+        Self { poses, visible, seen, lin }
+    }
+
+    /// The path's clauses for `platform` (whose body, landmark camera and period made this
+    /// view).
+    fn clauses(
+        &self,
+        world: &World,
+        platform: &Platform<'_>,
+        index: &LandmarkIndex,
+        stride: usize,
+        certify: bool,
+    ) -> PathClauses {
+        let (poses, visible, lin) = (&self.poses, &self.visible, &self.lin);
+        let n_samples = poses.len();
+        let mut out = PathClauses::default();
+        if n_samples < 2 {
+            return out;
+        }
+        out.seen = self.seen.clone();
+        let n = platform.camera.covariance.matrix();
+        let xi = platform.xi_m;
+
+        // The first k > s with u_p(P(s -> k)) > xi, if any.
+        let mut violation: Box<dyn FnMut(usize) -> Option<usize>> = match platform.rgbd {
+            None => {
+                let noise: Vec<Matrix3<f64>> = lin.iter().map(|(_, q)| *q).collect();
+                let prefix = Prefix::new(poses, &noise);
+                let cert = if certify { Certify::new(poses, &noise, &n) } else { None };
+                // `u_p > xi` as `u_p^2 >= threshold` (exactly the same verdicts).
+                let threshold = sqrt_over_threshold(xi);
+                let mut guess = 0usize;
+                Box::new(move |s: usize| {
+                    let start = prefix.start(&n, s);
+                    first_violation(&prefix, &start, threshold?, s, stride, n_samples, cert.as_ref(), &mut guess)
                 })
-                .collect();
-            let lin = &lin;
-            Box::new(move |s: usize| {
-                let mut p = n;
-                for k in s + 1..n_samples {
-                    let (a, q) = &lin[k - 1];
-                    p = a * p * a.transpose() + q;
-                    if let Some((ht, h, r)) = &walls[k] {
-                        let ph = DMatrix::from_iterator(3, 3, p.iter().copied());
-                        let s_mat = h * &ph * ht + r;
-                        if let Some(s_inv) = s_mat.try_inverse() {
-                            let k_gain = &ph * ht * s_inv;
-                            let upd = &ph - &k_gain * h * &ph;
-                            p = Matrix3::from_iterator(upd.iter().copied());
-                            p = 0.5 * (p + p.transpose());
+            }
+            Some(rgbd) => {
+                // Wall measurements available at every sample (model, H at the true pose, R).
+                let faces = WallFaces::new(world);
+                // With `H^T` once per sample instead of twice per start and step (a transpose is
+                // exact: the same products).
+                let walls: Vec<Option<WallStep>> = poses
+                    .iter()
+                    .map(|p| {
+                        let w = rgbd.visible_walls_in(world, &faces, p);
+                        if w.is_empty() {
+                            return None;
+                        }
+                        let m = rgbd.model(&w);
+                        let x = nalgebra::Vector3::new(p.x_m, p.y_m, p.theta_rad);
+                        let h = m.jacobian(&x);
+                        Some((h.transpose(), h, m.noise_covariance()))
+                    })
+                    .collect();
+                let lin = &lin;
+                Box::new(move |s: usize| {
+                    let mut p = n;
+                    for k in s + 1..n_samples {
+                        let (a, q) = &lin[k - 1];
+                        p = a * p * a.transpose() + q;
+                        if let Some((ht, h, r)) = &walls[k] {
+                            let ph = DMatrix::from_iterator(3, 3, p.iter().copied());
+                            let s_mat = h * &ph * ht + r;
+                            if let Some(s_inv) = s_mat.try_inverse() {
+                                let k_gain = &ph * ht * s_inv;
+                                let upd = &ph - &k_gain * h * &ph;
+                                p = Matrix3::from_iterator(upd.iter().copied());
+                                p = 0.5 * (p + p.transpose());
+                            }
+                        }
+                        if u_p(&p) > xi {
+                            return Some(k);
                         }
                     }
-                    if u_p(&p) > xi {
-                        return Some(k);
-                    }
-                }
-                None
-            })
-        }
-    };
-
-    // Sliding windows [s, k): a candidate count per window; only distinct, non-superset
-    // clauses are kept (a window that contains the previous one's set adds nothing).
-    let n_candidates = index.points().len();
-    let mut count = vec![0u32; n_candidates];
-    // The candidates with a non-zero count, ascending: the window's clause.
-    let mut members: Vec<u32> = Vec::new();
-    let (mut lo, mut hi) = (0usize, 0usize); // samples lo..hi are in the window
-    let mut last: Option<Vec<u32>> = None;
-    // Whether the previous start's clause came from `members` and `members` has not changed
-    // since (then this start's clause is the same and its verdict too): Some(was empty).
-    let mut unchanged: Option<bool> = None;
-    for s in 0..n_samples {
-        let Some(k) = violation(s) else { break };
-        // Window = samples s..k (k excluded: the violation happens there).
-        while hi < k {
-            for &c in visible.at(hi) {
-                let n = &mut count[c as usize];
-                if *n == 0 {
-                    if let Err(at) = members.binary_search(&c) {
-                        members.insert(at, c);
-                    }
-                    unchanged = None;
-                }
-                *n += 1;
-            }
-            hi += 1;
-        }
-        while lo < s {
-            for &c in visible.at(lo) {
-                let n = &mut count[c as usize];
-                *n -= 1;
-                if *n == 0 {
-                    if let Ok(at) = members.binary_search(&c) {
-                        members.remove(at);
-                    }
-                    unchanged = None;
-                }
-            }
-            lo += 1;
-        }
-        // k may move left of hi (non-monotone windows): rebuild exactly in that rare case.
-        let clause: Vec<u32> = if hi > k {
-            unchanged = None;
-            let mut v: Vec<u32> = (s..k).flat_map(|j| visible.at(j).iter().copied()).collect();
-            v.sort_unstable();
-            v.dedup();
-            v
-        } else {
-            match unchanged {
-                // The same clause as the previous start's: an empty one is counted again, any
-                // other was kept or dropped then and would be now.
-                Some(true) => {
-                    out.empty_windows += 1;
-                    continue;
-                }
-                Some(false) => continue,
-                None => {
-                    unchanged = Some(members.is_empty());
-                    members.clone()
-                }
+                    None
+                })
             }
         };
-        if clause.is_empty() {
-            out.empty_windows += 1;
-            continue;
-        }
-        match &last {
-            Some(prev) if is_subset(prev, &clause) => continue,
-            Some(prev) if is_subset(&clause, prev) => {
-                // The new clause is stricter: it replaces the previous one.
-                out.clauses.pop();
+
+        // Sliding windows [s, k): a candidate count per window; only distinct, non-superset
+        // clauses are kept (a window that contains the previous one's set adds nothing).
+        let n_candidates = index.points().len();
+        let mut count = vec![0u32; n_candidates];
+        // The candidates with a non-zero count, ascending: the window's clause.
+        let mut members: Vec<u32> = Vec::new();
+        let (mut lo, mut hi) = (0usize, 0usize); // samples lo..hi are in the window
+        let mut last: Option<Vec<u32>> = None;
+        // Whether the previous start's clause came from `members` and `members` has not changed
+        // since (then this start's clause is the same and its verdict too): Some(was empty).
+        let mut unchanged: Option<bool> = None;
+        for s in 0..n_samples {
+            let Some(k) = violation(s) else { break };
+            // Window = samples s..k (k excluded: the violation happens there).
+            while hi < k {
+                for &c in visible.at(hi) {
+                    let n = &mut count[c as usize];
+                    if *n == 0 {
+                        if let Err(at) = members.binary_search(&c) {
+                            members.insert(at, c);
+                        }
+                        unchanged = None;
+                    }
+                    *n += 1;
+                }
+                hi += 1;
             }
-            _ => {}
+            while lo < s {
+                for &c in visible.at(lo) {
+                    let n = &mut count[c as usize];
+                    *n -= 1;
+                    if *n == 0 {
+                        if let Ok(at) = members.binary_search(&c) {
+                            members.remove(at);
+                        }
+                        unchanged = None;
+                    }
+                }
+                lo += 1;
+            }
+            // k may move left of hi (non-monotone windows): rebuild exactly in that rare case.
+            let clause: Vec<u32> = if hi > k {
+                unchanged = None;
+                let mut v: Vec<u32> = (s..k).flat_map(|j| visible.at(j).iter().copied()).collect();
+                v.sort_unstable();
+                v.dedup();
+                v
+            } else {
+                match unchanged {
+                    // The same clause as the previous start's: an empty one is counted again, any
+                    // other was kept or dropped then and would be now.
+                    Some(true) => {
+                        out.empty_windows += 1;
+                        continue;
+                    }
+                    Some(false) => continue,
+                    None => {
+                        unchanged = Some(members.is_empty());
+                        members.clone()
+                    }
+                }
+            };
+            if clause.is_empty() {
+                out.empty_windows += 1;
+                continue;
+            }
+            match &last {
+                Some(prev) if is_subset(prev, &clause) => continue,
+                Some(prev) if is_subset(&clause, prev) => {
+                    // The new clause is stricter: it replaces the previous one.
+                    out.clauses.pop();
+                }
+                _ => {}
+            }
+            out.clauses.push(clause.clone());
+            last = Some(clause);
         }
-        out.clauses.push(clause.clone());
-        last = Some(clause);
+        out
     }
-    out
 }
 
 /// `a` ⊆ `b` for sorted slices.
@@ -719,6 +779,36 @@ mod tests {
 
     /// The strided scan finds the same clauses as the exhaustive one on paths sampled at
     /// 100 Hz with the fast-growing noise of thesis Table 4.2 (the case the stride serves).
+    #[test]
+    fn one_view_for_several_platforms_gives_each_its_own_clauses() {
+        let world = World::builtin("floor").expect("floor");
+        let body = table_4_2_walker();
+        let camera = ArucoCamera::table_4_2();
+        let rgbd = RgbdCamera::table_4_5();
+        let with = Platform { body: &body, camera: &camera, rgbd: Some(&rgbd), xi_m: 0.8, dt_s: 0.01 };
+        let without = Platform { rgbd: None, ..with };
+        let tighter = Platform { xi_m: 0.5, ..without };
+        let (r_in, _) = camera.sda.inscribed_circle();
+        let cands =
+            locus_worlds::candidates::lattice(&world, locus_worlds::candidates::spacing_for_sda(r_in), &[], None)
+                .expect("lattice");
+        let index = LandmarkIndex::new(&cands, 4.0);
+        let paths = locus_worlds::pathgen::planner_paths(&world, 4, 5, 1.0, 0.01).expect("paths");
+        let mut sight = SightCache::new(&world, cands.len());
+        let mut counts = [0; 3];
+        for p in &paths {
+            let each = path_clauses_each(&world, &[with, without, tighter], &index, p, &mut sight);
+            for (k, platform) in [with, without, tighter].iter().enumerate() {
+                let alone = path_clauses_cached(&world, platform, &index, p, &mut sight);
+                assert_eq!(each[k].clauses, alone.clauses, "path {}, platform {k}", p.id);
+                assert_eq!((each[k].empty_windows, &each[k].seen), (alone.empty_windows, &alone.seen));
+                counts[k] += alone.clauses.len();
+            }
+        }
+        // The platforms differ: RGB-D walls leave fewer clauses, a tighter xi more.
+        assert!(counts[0] < counts[1] && counts[1] < counts[2], "clauses per platform {counts:?}");
+    }
+
     #[test]
     fn strided_scan_gives_the_same_clauses() {
         let world = World::builtin("floor").expect("floor");

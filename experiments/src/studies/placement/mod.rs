@@ -31,7 +31,7 @@ use crate::output::{Csv, fmt_f64};
 use crate::plot;
 use crate::setup::Prepared;
 use crate::studies::{Numerics, Report, Study};
-use clauses::{PathClauses, Platform, path_clauses_cached};
+use clauses::{PathClauses, Platform, path_clauses_each};
 use locus_engine::{
     CameraConfig, EventKind, EventMask, Interests, RobotConfig, Sensors, SimConfig, SimEvent, SimTime, Simulation,
     Sink, Tee,
@@ -72,7 +72,6 @@ struct Config {
     empty_windows: usize,
     clauses_generated: usize,
     solutions: Vec<Solution>,
-    clause_time_s: f64,
 }
 
 /// One counter's heuristics, before the exact solve ([`Placement::heuristics`]).
@@ -159,6 +158,8 @@ pub struct PlacementPlan {
     /// The deployment validated (config index, solution index).
     chosen: (usize, usize),
     path_time_s: f64,
+    /// Wall time of the clauses of every configuration (one pass over the paths), s.
+    clause_time_s: f64,
     cover_n: Option<u32>,
 }
 
@@ -487,9 +488,38 @@ impl Placement {
         } else {
             variants.push(("camera", false));
         }
+        // Clauses of every configuration in one pass over the paths: they differ only in the
+        // RGB-D camera, so the landmark camera's view and the odometry along each path are
+        // computed once for all. Paths are independent: the workers (the study runs before the
+        // Monte Carlo pool starts) take the next path in turn, so a worker with short paths or
+        // more of the shared cores does not wait for the other; results go back in path order.
+        // One line-of-sight cache per worker, kept across its paths (exact, so which worker
+        // takes which path does not change a clause).
+        let t_clauses = Instant::now();
+        let platforms: Vec<Platform<'_>> = variants
+            .iter()
+            .map(|&(_, rgbd)| Platform {
+                body: &params.body,
+                camera: &params.camera,
+                rgbd: if rgbd { params.rgbd.as_ref() } else { None },
+                xi_m: params.xi_m,
+                dt_s,
+            })
+            .collect();
+        let workers = prepare_threads().min(paths.len()).max(1);
+        let mut per_path: Vec<std::vec::IntoIter<PathClauses>> = parallel_in_order_with(
+            paths.len(),
+            workers,
+            || SightCache::new(world, index.points().len()),
+            |sight, i| path_clauses_each(world, &platforms, &index, &paths[i], sight).into_iter(),
+        );
+        let clause_time_s = t_clauses.elapsed().as_secs_f64();
         let mut configs = Vec::new();
         for (name, rgbd) in variants {
-            configs.push(Self::place(world, params, &index, &paths, name, rgbd, dt_s, candidates.len())?);
+            // Each path's results come in variant order.
+            let results: Vec<PathClauses> =
+                per_path.iter_mut().map(|r| r.next().expect("one result per variant")).collect();
+            configs.push(Self::place(params, results, name, rgbd, candidates.len())?);
         }
         // The NBE of the validation uses pose fixes only, so with both configurations the
         // deployment made without RGB-D is the one validated (the EKF then also runs without).
@@ -507,6 +537,7 @@ impl Placement {
             configs,
             chosen: (ci, sol),
             path_time_s,
+            clause_time_s,
             cover_n,
         })
     }
@@ -529,41 +560,18 @@ impl Placement {
         Ok(Self { params: params.clone(), plan, landmarks })
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// One configuration from its clauses (`results`, per path): the reductions and every
+    /// cover counter's solution.
     fn place(
-        world: &locus_worlds::World,
         params: &PlacementParams,
-        index: &LandmarkIndex,
-        paths: &[RecordedPath],
+        results: Vec<PathClauses>,
         name: &'static str,
         rgbd: bool,
-        dt_s: f64,
         n_candidates: usize,
     ) -> Result<Config> {
-        let t0 = Instant::now();
-        let platform = Platform {
-            body: &params.body,
-            camera: &params.camera,
-            rgbd: if rgbd { params.rgbd.as_ref() } else { None },
-            xi_m: params.xi_m,
-            dt_s,
-        };
-        // Paths are independent: the workers (the study runs before the Monte Carlo pool
-        // starts) take the next path in turn, so a worker with short paths or more of the
-        // shared cores does not wait for the other; results go back in path order. One
-        // line-of-sight cache per worker, kept across its paths (exact, so which worker takes
-        // which path does not change a clause).
-        let workers = prepare_threads().min(paths.len()).max(1);
-        let results: Vec<PathClauses> = parallel_in_order_with(
-            paths.len(),
-            workers,
-            || SightCache::new(world, index.points().len()),
-            |sight, i| path_clauses_cached(world, &platform, index, &paths[i], sight),
-        );
         let empty_windows = results.iter().map(|r| r.empty_windows).sum();
         let all: Vec<Vec<u32>> = results.iter().flat_map(|r| r.clauses.iter().cloned()).collect();
         let clauses_generated = all.len();
-        let clause_time_s = t0.elapsed().as_secs_f64();
         let unreduced =
             CoverProblem::new(n_candidates, all).map_err(|e| Error::Run(format!("placement {name}: {e}")))?;
         let solver = params.exact_solver.solver().ok_or_else(|| {
@@ -597,7 +605,6 @@ impl Placement {
             empty_windows,
             clauses_generated,
             solutions,
-            clause_time_s,
         })
     }
 
@@ -1212,9 +1219,10 @@ impl Study for Placement {
         // count, machine and load (the exact solver's budget counts nodes, not seconds).
         let timings = json!({
             "path_generation_s": self.plan.path_time_s,
+            // Every configuration's clauses come from one pass over the paths.
+            "clause_generation_s": self.plan.clause_time_s,
             "configs": self.plan.configs.iter().map(|c| json!({
                 "name": c.name,
-                "clause_generation_s": c.clause_time_s,
                 "solutions": c.solutions.iter().map(|s| json!({
                     "n": s.n, "greedy_s": s.greedy_time_s, "local_search_s": s.local_search_time_s,
                     "lp_s": s.lp_time_s, "exact_s": s.exact_time_s,
