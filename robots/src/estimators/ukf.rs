@@ -1,7 +1,9 @@
 //! The unscented Kalman filter (thesis Algorithm 3) with Merwe scaled sigma points, written to
 //! reproduce FilterPy 1.4.5's `UnscentedKalmanFilter` + `MerweScaledSigmaPoints` operation by
 //! operation (same weights, same Cholesky convention, same summation order), so that the
-//! replay of `tests/data/filterpy_ukf.json` agrees to 1e-9.
+//! replay of `tests/data/filterpy_ukf.json` agrees to 1e-9. One exception, at rounding level:
+//! the predict takes the sigma points' sines and cosines from the angle-addition formulas
+//! (see [`Body::propagate_sigmas_with_noise`]) instead of one `sin_cos` per point.
 
 use super::{
     EstimatorError, EstimatorSpec, Repairs, UpdateOutcome, admit_covariance, check_covariance, check_measurement,
@@ -28,7 +30,9 @@ const STACK_DIM: usize = 8;
 ///   `Wm_0 = lambda/(n+lambda)`, `Wc_0 = Wm_0 + 1 - alpha^2 + beta`, others `1/(2(n+lambda))`.
 ///   Headings of the points are wrapped. A singular `P` (e.g. a perfectly known start) falls
 ///   back to the symmetric square root `V sqrt(D)` where FilterPy would raise.
-/// - Predict: points through [`Body::propagate`], weighted mean with the circular mean
+/// - Predict: points through the motion model ([`Body::propagate_sigmas_with_noise`], which
+///   rotates the centre's sine and cosine instead of taking each point's: positions and the
+///   mean's heading within a few ulp of FilterPy's), weighted mean with the circular mean
 ///   `atan2(sum Wm sin, sum Wm cos)` for the heading, covariance from wrapped residuals, plus
 ///   `Q = B E B^T` evaluated at the prior mean. Allocation-free.
 /// - Update: points either redrawn from the predicted `(x, P)` or the propagated ones reused
@@ -40,7 +44,8 @@ const STACK_DIM: usize = 8;
 ///   not positive semi-definite, and an `S` that is not positive definite, are repaired and
 ///   counted (see the module docs); the circular mean keeps to the side of the sigma points
 ///   when the negative centre weight reverses the resultant (heading variance above ~1 rad^2,
-///   see `circular_mean`). In any run where FilterPy succeeds the results are the same.
+///   see `circular_mean`). In any run where FilterPy succeeds the results are the same, up
+///   to the predict's rounding above.
 #[derive(Clone, Debug)]
 pub struct Ukf {
     x: Vector3<f64>,

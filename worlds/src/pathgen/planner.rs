@@ -276,6 +276,11 @@ pub struct PathPlanner<'w> {
 /// Unreachable in a cost field.
 const UNREACHED: u32 = u32::MAX;
 
+/// Most buckets [`PathPlanner::dijkstra`]'s queue may take (one per cost unit of the dearest
+/// move; the default penalty's dearest costs 283): beyond, a binary heap, which needs no memory
+/// per cost unit.
+const MAX_BUCKETS: usize = 1 << 16;
+
 /// Cost units per cell of travel on open floor (integer costs keep Dijkstra exact and fast).
 const COST_PER_CELL: f64 = 100.0;
 
@@ -652,10 +657,30 @@ impl<'w> PathPlanner<'w> {
     /// cells waiting at distance `d` sit in bucket `d mod (c_max + 1)`, and the buckets are
     /// taken in order of distance. A shortest-path field is the same whatever order the
     /// search settles equal distances in, so this is the field a binary heap gives (a test
-    /// compares the two), without the heap's `log n` per move.
+    /// compares the two), without the heap's `log n` per move. A clearance penalty so large
+    /// that the buckets would outnumber [`MAX_BUCKETS`] takes the binary heap instead.
     fn dijkstra(&self, src: usize) -> Vec<u32> {
         let mut dist = vec![UNREACHED; self.grid.len()];
         let span = self.max_step as usize + 1;
+        if span > MAX_BUCKETS {
+            let mut heap = BinaryHeap::new();
+            dist[src] = 0;
+            heap.push(Reverse((0u32, src as u32)));
+            while let Some(Reverse((d, i))) = heap.pop() {
+                let i = i as usize;
+                if d > dist[i] {
+                    continue;
+                }
+                for (j, c) in self.moves(i) {
+                    let nd = d + c;
+                    if nd < dist[j] {
+                        dist[j] = nd;
+                        heap.push(Reverse((nd, j as u32)));
+                    }
+                }
+            }
+            return dist;
+        }
         let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); span];
         dist[src] = 0;
         buckets[0].push(src as u32);
@@ -896,12 +921,22 @@ mod tests {
 
     /// The cost fields against a reference: moves computed from the clearance grid at every
     /// visit (the planner's rule, written out again) and a binary-heap Dijkstra. Every door
-    /// of the built-in floor (the thesis-size placement's world) and of `two_rooms`.
+    /// of the built-in floor (the thesis-size placement's world) and of `two_rooms`, the
+    /// latter also with a penalty whose move costs take the planner's own heap.
     #[test]
     fn cost_fields_equal_a_binary_heap_search_over_recomputed_moves() {
-        for world in [World::builtin("floor").unwrap(), two_rooms()] {
-            let config = PlannerConfig::default();
+        let steep = PlannerConfig { clearance_penalty: 1e4, ..PlannerConfig::default() };
+        for (world, config) in [
+            (World::builtin("floor").unwrap(), PlannerConfig::default()),
+            (two_rooms(), PlannerConfig::default()),
+            (two_rooms(), steep),
+        ] {
             let planner = PathPlanner::new(&world, &config).unwrap();
+            assert_eq!(
+                planner.max_step as usize + 1 > MAX_BUCKETS,
+                config.clearance_penalty > 1.0,
+                "both queues are exercised"
+            );
             let (grid, free) = (&planner.grid, &planner.free);
             let r_plan = config.robot_radius_m + PLAN_MARGIN_M;
             let span = config.preferred_clearance_m - r_plan;

@@ -461,8 +461,8 @@ pub fn path_clauses_cached(
 /// of [`path_clauses_cached`] with it.
 ///
 /// # Panics
-/// If `platforms` is empty, or two of them have different bodies, landmark cameras or sample
-/// periods (a caller's bug).
+/// If `platforms` is empty, or two of them do not share one body and one landmark camera (the
+/// same objects) and the sample period (a caller's bug).
 pub fn path_clauses_each(
     world: &World,
     platforms: &[Platform<'_>],
@@ -471,8 +471,11 @@ pub fn path_clauses_each(
     sight: &mut SightCache<'_>,
 ) -> Vec<PathClauses> {
     let first = &platforms[0];
+    // The same objects, not equal values: a NaN field would make a platform unequal to itself.
     assert!(
-        platforms.iter().all(|p| p.body == first.body && p.camera == first.camera && p.dt_s == first.dt_s),
+        platforms[1..].iter().all(|p| std::ptr::eq(p.body, first.body)
+            && std::ptr::eq(p.camera, first.camera)
+            && p.dt_s.to_bits() == first.dt_s.to_bits()),
         "platforms sharing a path view share the body, landmark camera and sample period"
     );
     let stride = ((SCAN_STRIDE_S / first.dt_s).floor() as usize).max(1);
@@ -777,8 +780,10 @@ mod tests {
         }
     }
 
-    /// The strided scan finds the same clauses as the exhaustive one on paths sampled at
-    /// 100 Hz with the fast-growing noise of thesis Table 4.2 (the case the stride serves).
+    /// One path view scanned for several platforms gives each the clauses it gets alone: no
+    /// platform's windows or counts leak into another's. (That the view computes what the
+    /// per-platform generator did before it existed rests on the golden snapshot and the
+    /// thesis-size summaries, byte-identical across the change.)
     #[test]
     fn one_view_for_several_platforms_gives_each_its_own_clauses() {
         let world = World::builtin("floor").expect("floor");
@@ -809,6 +814,8 @@ mod tests {
         assert!(counts[0] < counts[1] && counts[1] < counts[2], "clauses per platform {counts:?}");
     }
 
+    /// The strided scan finds the same clauses as the exhaustive one on paths sampled at
+    /// 100 Hz with the fast-growing noise of thesis Table 4.2 (the case the stride serves).
     #[test]
     fn strided_scan_gives_the_same_clauses() {
         let world = World::builtin("floor").expect("floor");
