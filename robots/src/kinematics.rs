@@ -99,7 +99,12 @@ pub(crate) fn arc_step(pose: &Pose, s_m: f64, gamma_rad: f64) -> Pose {
 
 /// [`arc_step`] with the chord length precomputed (shared by every point moved by one input).
 fn arc_step_with_chord(pose: &Pose, chord_m: f64, gamma_rad: f64) -> Pose {
-    let (sin_phi, cos_phi) = (pose.theta_rad + 0.5 * gamma_rad).sin_cos();
+    arc_step_along(pose, chord_m, gamma_rad, (pose.theta_rad + 0.5 * gamma_rad).sin_cos())
+}
+
+/// [`arc_step_with_chord`] with the sine and cosine of the mid-arc heading `theta + gamma/2`
+/// given.
+fn arc_step_along(pose: &Pose, chord_m: f64, gamma_rad: f64, (sin_phi, cos_phi): (f64, f64)) -> Pose {
     Pose::new(pose.x_m + chord_m * cos_phi, pose.y_m + chord_m * sin_phi, pose.theta_rad + gamma_rad)
 }
 
@@ -717,12 +722,10 @@ impl Body {
                 let centre = (pose.theta_rad + half).sin_cos();
                 let (_, b) = u.wheel_jacobians(arc_jacobians_at(s, half, centre, sc));
                 let noise = b * u.input_covariance(input) * b.transpose();
-                // One point along its arc from the sine and cosine of its mid-arc heading
-                // (`arc_step_with_chord` otherwise); the final heading's are those rotated by
-                // the second half turn.
+                // One point along its arc from the sine and cosine of its mid-arc heading; the
+                // final heading's are those rotated by the second half turn.
                 let step = |x: &mut Vector3<f64>, (sin_phi, cos_phi): (f64, f64)| {
-                    let p = Pose::from_vector(x);
-                    *x = Pose::new(p.x_m + chord * cos_phi, p.y_m + chord * sin_phi, p.theta_rad + gamma).to_vector();
+                    *x = arc_step_along(&Pose::from_vector(x), chord, gamma, (sin_phi, cos_phi)).to_vector();
                     (sin_phi * cos_half + cos_phi * sin_half, cos_phi * cos_half - sin_phi * sin_half)
                 };
                 trig[0] = step(&mut states[0], centre);

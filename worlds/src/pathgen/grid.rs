@@ -107,11 +107,16 @@ impl ClearanceGrid {
     /// The 8 neighbours of cell `i` that exist, with their step length in cells (1 or sqrt 2),
     /// in [`ClearanceGrid::STEPS`]'s order.
     pub(crate) fn neighbours(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        self.neighbour_steps(i).map(|(_, j, len)| (j, len))
+    }
+
+    /// [`ClearanceGrid::neighbours`] with the index in [`ClearanceGrid::STEPS`] of each move.
+    pub(crate) fn neighbour_steps(&self, i: usize) -> impl Iterator<Item = (usize, usize, f64)> + '_ {
         let (ix, iy) = ((i % self.nx) as i64, (i / self.nx) as i64);
-        Self::STEPS.iter().filter_map(move |&(dx, dy, len)| {
+        Self::STEPS.iter().enumerate().filter_map(move |(k, &(dx, dy, len))| {
             let (jx, jy) = (ix + dx, iy + dy);
             (jx >= 0 && jy >= 0 && jx < self.nx as i64 && jy < self.ny as i64)
-                .then(|| (jy as usize * self.nx + jx as usize, len))
+                .then(|| (k, jy as usize * self.nx + jx as usize, len))
         })
     }
 

@@ -623,15 +623,9 @@ impl<'w> PathPlanner<'w> {
         let offsets = ClearanceGrid::STEPS.map(|(dx, dy, _)| dy as isize * nx as isize + dx as isize);
         let mut steps = vec![[UNREACHED; 8]; grid.len()];
         for (i, costs) in steps.iter_mut().enumerate() {
-            let (ix, iy) = ((i % nx) as i64, (i / nx) as i64);
-            for (slot, &(dx, dy, len)) in ClearanceGrid::STEPS.iter().enumerate() {
-                let (jx, jy) = (ix + dx, iy + dy);
-                if jx < 0 || jy < 0 || jx >= nx as i64 || jy >= grid.ny as i64 {
-                    continue;
-                }
-                let (jx, jy) = (jx as usize, jy as usize);
-                let j = jy * nx + jx;
-                let corners_free = len <= 1.0 || (free[iy as usize * nx + jx] && free[jy * nx + ix as usize]);
+            for (slot, j, len) in grid.neighbour_steps(i) {
+                let (ix, iy, jx, jy) = (i % nx, i / nx, j % nx, j / nx);
+                let corners_free = len <= 1.0 || (free[iy * nx + jx] && free[jy * nx + ix]);
                 if free[j] && corners_free {
                     let cost = COST_PER_CELL * len * 0.5 * (weight[i] + weight[j]);
                     costs[slot] = cost.round() as u32;
@@ -695,11 +689,7 @@ impl<'w> PathPlanner<'w> {
                     // Reached more cheaply after it was queued here.
                     continue;
                 }
-                for (&c, off) in self.steps[i].iter().zip(self.offsets) {
-                    if c == UNREACHED {
-                        continue;
-                    }
-                    let j = i.wrapping_add_signed(off);
+                for (j, c) in self.moves(i) {
                     let nd = d + c;
                     if nd < dist[j] {
                         dist[j] = nd;

@@ -605,7 +605,6 @@ impl PathView {
                         Some((h.transpose(), h, m.noise_covariance()))
                     })
                     .collect();
-                let lin = &lin;
                 Box::new(move |s: usize| {
                     let mut p = n;
                     for k in s + 1..n_samples {
@@ -780,6 +779,16 @@ mod tests {
         }
     }
 
+    /// The candidate lattice of `world` for `camera`'s SDA and its index.
+    fn floor_lattice(world: &World, camera: &ArucoCamera) -> (Vec<[f64; 2]>, LandmarkIndex) {
+        let (r_in, _) = camera.sda.inscribed_circle();
+        let cands =
+            locus_worlds::candidates::lattice(world, locus_worlds::candidates::spacing_for_sda(r_in), &[], None)
+                .expect("lattice");
+        let index = LandmarkIndex::new(&cands, 4.0);
+        (cands, index)
+    }
+
     /// One path view scanned for several platforms gives each the clauses it gets alone: no
     /// platform's windows or counts leak into another's. (That the view computes what the
     /// per-platform generator did before it existed rests on the golden snapshot and the
@@ -793,11 +802,7 @@ mod tests {
         let with = Platform { body: &body, camera: &camera, rgbd: Some(&rgbd), xi_m: 0.8, dt_s: 0.01 };
         let without = Platform { rgbd: None, ..with };
         let tighter = Platform { xi_m: 0.5, ..without };
-        let (r_in, _) = camera.sda.inscribed_circle();
-        let cands =
-            locus_worlds::candidates::lattice(&world, locus_worlds::candidates::spacing_for_sda(r_in), &[], None)
-                .expect("lattice");
-        let index = LandmarkIndex::new(&cands, 4.0);
+        let (cands, index) = floor_lattice(&world, &camera);
         let paths = locus_worlds::pathgen::planner_paths(&world, 4, 5, 1.0, 0.01).expect("paths");
         let mut sight = SightCache::new(&world, cands.len());
         let mut counts = [0; 3];
@@ -822,11 +827,7 @@ mod tests {
         let body = table_4_2_walker();
         let camera = ArucoCamera::table_4_2();
         let platform = Platform { body: &body, camera: &camera, rgbd: None, xi_m: 0.8, dt_s: 0.01 };
-        let (r_in, _) = camera.sda.inscribed_circle();
-        let cands =
-            locus_worlds::candidates::lattice(&world, locus_worlds::candidates::spacing_for_sda(r_in), &[], None)
-                .expect("lattice");
-        let index = LandmarkIndex::new(&cands, 4.0);
+        let (cands, index) = floor_lattice(&world, &camera);
         let paths = locus_worlds::pathgen::planner_paths(&world, 6, 3, 1.0, 0.01).expect("paths");
         let stride = ((SCAN_STRIDE_S / 0.01).floor() as usize).max(1);
         assert!(stride > 1);

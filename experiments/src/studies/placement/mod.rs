@@ -507,18 +507,22 @@ impl Placement {
             })
             .collect();
         let workers = prepare_threads().min(paths.len()).max(1);
-        let mut per_path: Vec<std::vec::IntoIter<PathClauses>> = parallel_in_order_with(
+        let per_path: Vec<Vec<PathClauses>> = parallel_in_order_with(
             paths.len(),
             workers,
             || SightCache::new(world, index.points().len()),
-            |sight, i| path_clauses_each(world, &platforms, &index, &paths[i], sight).into_iter(),
+            |sight, i| path_clauses_each(world, &platforms, &index, &paths[i], sight),
         );
         let clause_time_s = t_clauses.elapsed().as_secs_f64();
+        // Per path and variant to per variant and path.
+        let mut per_variant: Vec<Vec<PathClauses>> = variants.iter().map(|_| Vec::with_capacity(paths.len())).collect();
+        for results in per_path {
+            for (v, r) in per_variant.iter_mut().zip(results) {
+                v.push(r);
+            }
+        }
         let mut configs = Vec::new();
-        for (name, rgbd) in variants {
-            // Each path's results come in variant order.
-            let results: Vec<PathClauses> =
-                per_path.iter_mut().map(|r| r.next().expect("one result per variant")).collect();
+        for ((name, rgbd), results) in variants.into_iter().zip(per_variant) {
             configs.push(Self::place(params, results, name, rgbd, candidates.len())?);
         }
         // The NBE of the validation uses pose fixes only, so with both configurations the
