@@ -95,6 +95,15 @@ fn report(name: &str, p: &CoverProblem, with_lp: bool) {
         let mut r = p.clone();
         r.reduce_for(n);
         let t = Instant::now();
+        let core = r.core_for(n);
+        eprintln!(
+            "  n={n}: presolved core: {} clauses, {} candidates ({} removed) in {:.2?}",
+            core.problem.clauses.len(),
+            core.problem.used_candidates(),
+            core.removed(),
+            t.elapsed()
+        );
+        let t = Instant::now();
         let greedy = r.greedy(n);
         let t_greedy = t.elapsed();
         if !with_lp {
@@ -122,11 +131,15 @@ fn report(name: &str, p: &CoverProblem, with_lp: bool) {
             }
             Err(e) => eprintln!("  n={n}: greedy {} in {t_greedy:.2?}; LP failed: {e}", greedy.len()),
         }
+        let t = Instant::now();
+        if let Ok(lp) = core.problem.lp_relaxation(n) {
+            eprintln!("  n={n}: m_b = {:.2} on the core in {:.2?}", lp.objective, t.elapsed());
+        }
         if n == 1 {
             let t = Instant::now();
-            let exact = r.exact(n, &greedy, 2000, &Microlp);
+            let exact = core.problem.exact(n, &core.map_cover(&greedy), 2000, &Microlp);
             eprintln!(
-                "  n={n}: exact within 2000 nodes: {:?} after {:.2?}",
+                "  n={n}: exact on the core within 2000 nodes: {:?} after {:.2?}",
                 exact.map(|e| (e.best.map(|b| b.len()), e.lower_bound, e.optimal, e.nodes)),
                 t.elapsed()
             );
@@ -148,6 +161,10 @@ fn bench_floor(c: &mut Criterion) {
     group.bench_function("greedy_n5", |b| b.iter(|| black_box(&reduced5).greedy(5)));
     group.bench_function("greedy_n1_unreduced", |b| b.iter(|| black_box(&p).greedy(1)));
     group.bench_function("lp_relaxation_n1", |b| b.iter(|| black_box(&reduced).lp_relaxation(1)));
+    group.bench_function("core_n1", |b| b.iter(|| black_box(&reduced).core_for(1)));
+    group.bench_function("core_n5", |b| b.iter(|| black_box(&reduced5).core_for(5)));
+    let core = reduced.core_for(1);
+    group.bench_function("lp_relaxation_n1_core", |b| b.iter(|| black_box(&core.problem).lp_relaxation(1)));
     group.finish();
 }
 
@@ -161,6 +178,7 @@ fn bench_large(c: &mut Criterion) {
     group.bench_function("reduce", |b| b.iter(|| black_box(p.clone()).reduce()));
     group.bench_function("greedy_n1", |b| b.iter(|| black_box(&reduced).greedy(1)));
     group.bench_function("greedy_n1_unreduced", |b| b.iter(|| black_box(&p).greedy(1)));
+    group.bench_function("core_n1", |b| b.iter(|| black_box(&reduced).core_for(1)));
     group.finish();
 }
 

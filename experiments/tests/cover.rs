@@ -101,6 +101,31 @@ proptest! {
     }
 
     #[test]
+    fn the_presolved_core_keeps_the_minimum_and_the_lp_optimum(seed in any::<u64>(), nc in 2usize..=11, n_clauses in 1usize..=24, n in 1u32..=3) {
+        let mut p = random_problem(seed, nc, n_clauses, 7);
+        p.reduce_for(n);
+        let core = p.core_for(n);
+        let covers = |q: &CoverProblem, chosen: &[u32]| q.uncovered(chosen, n) == 0;
+        for s in 0u32..1 << nc {
+            let chosen: Vec<u32> = (0..nc as u32).filter(|&c| s >> c & 1 == 1).collect();
+            // Every cover of the core covers the problem ...
+            if covers(&core.problem, &chosen) {
+                prop_assert!(covers(&p, &chosen), "core cover {:?} misses the problem", chosen);
+            }
+            // ... and every cover of the problem maps to a cover of the core, no larger.
+            if covers(&p, &chosen) {
+                let mapped = core.map_cover(&chosen);
+                prop_assert!(covers(&core.problem, &mapped), "{:?} -> {:?}", chosen, mapped);
+                prop_assert!(mapped.len() <= chosen.len());
+            }
+        }
+        prop_assert_eq!(brute_force_minimum(&core.problem, n), brute_force_minimum(&p, n));
+        let (lp, lp_core) = (p.lp_relaxation(n).unwrap(), core.problem.lp_relaxation(n).unwrap());
+        prop_assert!((lp.objective - lp_core.objective).abs() <= LP_TOL, "{} vs {}", lp.objective, lp_core.objective);
+        prop_assert!(core.problem.used_candidates() + core.removed() <= p.used_candidates());
+    }
+
+    #[test]
     fn greedy_and_round_are_n_covers_on_larger_instances(seed in any::<u64>(), n in 1u32..=6) {
         let p = random_problem(seed, 300, 400, 40);
         let g = p.greedy(n);

@@ -21,7 +21,8 @@ pub mod params;
 pub mod solver;
 
 pub use cover::{
-    CoverError, CoverProblem, EarlyExact, ExactOutcome, LpSolution, random_deployment, smallest_cover_counter, zeta,
+    CoverCore, CoverError, CoverProblem, EarlyExact, ExactOutcome, LpSolution, random_deployment,
+    smallest_cover_counter, zeta,
 };
 pub use params::{LpFiles, PathSet, PlacementParams, PlannerEndpoints};
 pub use solver::{ExactSolver, MilpSolver};
@@ -126,6 +127,14 @@ struct Solution {
     zeta: Vec<f64>,
     /// Clauses left after the reduction for this n.
     clauses: usize,
+    /// The presolved core the LP and the exact solver work on ([`CoverProblem::core_for`]):
+    /// its clauses and the candidates they name, and the presolve's wall time.
+    #[serde(default)]
+    core_clauses: usize,
+    #[serde(default)]
+    core_candidates: usize,
+    #[serde(default)]
+    core_time_s: f64,
 }
 
 /// The study.
@@ -613,7 +622,9 @@ impl Placement {
     }
 
     /// Greedy, LP bound and rounding, local search and the exact minimum for cover counter `n`
-    /// on `problem` (reduced for `n`). With `split` (a single counter, so the prepare workers
+    /// on `problem` (reduced for `n`); the LP and the exact solve on its presolved core
+    /// ([`CoverProblem::core_for`]), the exact solve seeded with the local search's cover mapped
+    /// onto it. With `split` (a single counter, so the prepare workers
     /// are not busy with the others), work that does not need what precedes it runs beside
     /// it: a solver that ignores the start ([`MilpSolver::uses_start`]: HiGHS) begins the
     /// exact solve at once, beside the heuristics; otherwise the local search from the greedy
@@ -627,14 +638,24 @@ impl Placement {
         seen: &[&[u32]],
         split: bool,
     ) -> std::result::Result<Solution, CoverError> {
+        // The LP and the exact solve work on the core (dominated candidates removed: the same
+        // minimum and LP optimum on a far smaller program), the heuristics on the problem.
+        let t = Instant::now();
+        let core = problem.core_for(n);
+        let core_time_s = t.elapsed().as_secs_f64();
+        let finish =
+            |h: Heuristics, exact: ExactOutcome, exact_time_s: f64| -> std::result::Result<Solution, CoverError> {
+                Self::checked_on(problem, n, &exact)?;
+                Ok(Self::finish_counter(h, exact, (core_time_s, exact_time_s), &core, n, params, seen))
+            };
         if !split || solver.uses_start() {
-            let h = Self::heuristics(problem, n, params, solver, split)?;
+            let h = Self::heuristics(problem, &core.problem, n, params, solver, split)?;
             let t = Instant::now();
             let exact = match h.proven() {
                 Some(outcome) => outcome,
-                None => problem.exact(n, &h.local_search, params.exact_node_limit, solver)?,
+                None => core.problem.exact(n, &core.map_cover(&h.local_search), params.exact_node_limit, solver)?,
             };
-            return Ok(Self::finish_counter(h, exact, t.elapsed().as_secs_f64(), n, params, seen));
+            return finish(h, exact, t.elapsed().as_secs_f64());
         }
         // Set once the solve is not needed: the LP bound proves the local search's cover
         // minimum (the serial order then never runs it), the heuristics failed, or they
@@ -653,11 +674,11 @@ impl Placement {
         std::thread::scope(|scope| {
             let early = scope.spawn(|| {
                 let t = Instant::now();
-                let run = problem.exact_early(n, params.exact_node_limit, solver, &cancel);
+                let run = core.problem.exact_early(n, params.exact_node_limit, solver, &cancel);
                 (run, t.elapsed().as_secs_f64())
             });
             let guard = CancelOnUnwind(&cancel);
-            let heuristics = Self::heuristics(problem, n, params, solver, false);
+            let heuristics = Self::heuristics(problem, &core.problem, n, params, solver, false);
             drop(guard);
             let proven = heuristics.as_ref().ok().map(Heuristics::proven);
             if !matches!(proven, Some(None)) {
@@ -674,19 +695,21 @@ impl Placement {
                     let (run, solve_s) = joined.unwrap_or_else(|p| std::panic::resume_unwind(p));
                     let run = run?.ok_or_else(|| CoverError::Solver("the exact solve stopped while needed".into()))?;
                     // The solve's own duration (most of it ran beside the heuristics).
-                    (problem.exact_after(n, &h.local_search, run)?, solve_s)
+                    (core.problem.exact_after(n, &core.map_cover(&h.local_search), run)?, solve_s)
                 }
             };
-            Ok(Self::finish_counter(h, exact, exact_time_s, n, params, seen))
+            finish(h, exact, exact_time_s)
         })
     }
 
-    /// Greedy, LP bound and rounding and the local searches for cover counter `n`. With
+    /// Greedy, LP bound (on `core`, the presolved `problem`) and rounding and the local
+    /// searches for cover counter `n`. With
     /// `split`, the local search from the greedy cover runs beside the LP (it needs nothing of
     /// it; whether it is used still depends on the LP rounding's search, exactly as when run
     /// after it).
     fn heuristics(
         problem: &CoverProblem,
+        core: &CoverProblem,
         n: u32,
         params: &PlacementParams,
         solver: &dyn MilpSolver,
@@ -704,7 +727,7 @@ impl Placement {
         let t = Instant::now();
         let (lp, from_greedy) = if split {
             std::thread::scope(|scope| {
-                let lp = scope.spawn(|| problem.lp_relaxation_with(n, solver));
+                let lp = scope.spawn(|| core.lp_relaxation_with(n, solver));
                 // Started with the LP's bound unknown: the search then stops only at a local
                 // optimum or out of moves, which is where it stops anyway unless it reaches the
                 // bound (then both give a cover of the bound's size; see below).
@@ -714,7 +737,7 @@ impl Placement {
                 (lp, Some((cover, timed.elapsed().as_secs_f64())))
             })
         } else {
-            (problem.lp_relaxation_with(n, solver), None)
+            (core.lp_relaxation_with(n, solver), None)
         };
         let lp = lp?;
         let rounding = ix.round(&lp, n);
@@ -748,11 +771,24 @@ impl Placement {
         })
     }
 
-    /// The counter's solution from its heuristics and exact outcome.
+    /// `exact`'s cover, found on the core, checked against the problem itself (the core's
+    /// covers cover it; a failure would be a presolve bug, reported rather than deployed).
+    fn checked_on(problem: &CoverProblem, n: u32, exact: &ExactOutcome) -> std::result::Result<(), CoverError> {
+        match exact.best.as_ref().map(|b| problem.uncovered(b, n)) {
+            Some(missed) if missed != 0 => Err(CoverError::Solver(format!(
+                "the exact cover, found on the presolved core, leaves {missed} clauses under-covered"
+            ))),
+            _ => Ok(()),
+        }
+    }
+
+    /// The counter's solution from its heuristics and exact outcome (`times`: the presolve's
+    /// and the exact solve's).
     fn finish_counter(
         h: Heuristics,
         mut exact: ExactOutcome,
-        exact_time_s: f64,
+        (core_time_s, exact_time_s): (f64, f64),
+        core: &CoverCore,
         n: u32,
         params: &PlacementParams,
         seen: &[&[u32]],
@@ -785,8 +821,11 @@ impl Placement {
             local_search_time_s: h.local_search_time_s,
             lp_time_s: h.lp_time_s,
             exact_time_s,
+            core_time_s,
             zeta,
             clauses: h.clauses,
+            core_clauses: core.problem.clauses.len(),
+            core_candidates: core.problem.used_candidates(),
         }
     }
 
@@ -985,6 +1024,8 @@ impl Study for Placement {
                     json!({
                         "n": s.n,
                         "clauses": s.clauses,
+                        "core_clauses": s.core_clauses,
+                        "core_candidates": s.core_candidates,
                         "greedy": s.greedy.len(),
                         "greedy_before_pruning": s.greedy_raw,
                         "local_search": s.local_search.len(),
@@ -1228,7 +1269,7 @@ impl Study for Placement {
             "configs": self.plan.configs.iter().map(|c| json!({
                 "name": c.name,
                 "solutions": c.solutions.iter().map(|s| json!({
-                    "n": s.n, "greedy_s": s.greedy_time_s, "local_search_s": s.local_search_time_s,
+                    "n": s.n, "greedy_s": s.greedy_time_s, "local_search_s": s.local_search_time_s, "core_s": s.core_time_s,
                     "lp_s": s.lp_time_s, "exact_s": s.exact_time_s,
                 })).collect::<Vec<_>>(),
             })).collect::<Vec<_>>(),
