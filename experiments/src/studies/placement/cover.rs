@@ -530,7 +530,8 @@ impl CoverProblem {
     /// clauses, a seventh of the nonzeros: the exact solver and the LP work on that.
     ///
     /// Deterministic: candidates are taken by decreasing clause count, ties by index (of two
-    /// equal candidates the lower stays), and dominators among the candidates kept so far.
+    /// equal candidates the higher goes first), and dominators among the candidates kept so
+    /// far.
     pub fn core_for(&self, n: u32) -> CoverCore {
         let mut problem = Self { n_candidates: self.n_candidates, clauses: self.clean().into_owned() };
         let mut removed = Vec::new();
@@ -1290,6 +1291,73 @@ mod tests {
         let rounded = p.round(&lp, 1);
         assert_eq!(p.uncovered(&rounded, 1), 0);
         assert!(rounded.len() >= 2);
+    }
+
+    #[test]
+    fn sorted_subset_by_galloping() {
+        let b: Vec<u32> = (0..100).map(|x| 3 * x).collect();
+        assert!(is_sorted_subset(&[], &b));
+        assert!(is_sorted_subset(&[0, 3, 297], &b));
+        assert!(is_sorted_subset(&b, &b));
+        assert!(!is_sorted_subset(&[1], &b));
+        assert!(!is_sorted_subset(&[0, 298], &b));
+        assert!(!is_sorted_subset(&[300], &b));
+        assert!(!is_sorted_subset(&[0], &[]));
+        // Each element in turn, against a linear membership test.
+        for x in 0..310 {
+            assert_eq!(is_sorted_subset(&[x], &b), b.contains(&x), "{x}");
+            if x > 0 {
+                assert_eq!(is_sorted_subset(&[0, x], &b), b.contains(&x), "0, {x}");
+            }
+        }
+    }
+
+    #[test]
+    fn core_at_a_size_where_signature_ranges_merge() {
+        use rand::RngExt;
+        // Corridor-like clauses (a window of 6 of 100 lattice candidates plus two strays),
+        // more than the signature's 1 024 ranges after the reduction, so ranges hold several
+        // clauses and later passes stop on the 1-in-50 rule. Candidate 100 + c / 10 joins
+        // half the windows that hold c..c+3: dominated by those four.
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (lattice, nc) = (100u32, 110u32);
+        let clauses: Vec<Vec<u32>> = (0..2500)
+            .map(|_| {
+                let a = rng.random_range(0..lattice - 6);
+                let mut c: Vec<u32> = (a..a + 6).collect();
+                c.extend([rng.random_range(0..lattice), rng.random_range(0..lattice)]);
+                if let Some(d) = (a..=a + 2).find(|d| d % 10 == 0)
+                    && rng.random_bool(0.5)
+                {
+                    c.push(lattice + d / 10);
+                }
+                c
+            })
+            .collect();
+        let unreduced = CoverProblem::new(nc as usize, clauses).unwrap();
+        for n in [1, 2, 4] {
+            let mut p = unreduced.clone();
+            p.reduce_for(n);
+            let core = p.core_for(n);
+            if n == 4 {
+                assert!(p.clauses.len() > SIGNATURE_BITS, "{} clauses", p.clauses.len());
+            }
+            assert!(core.removed() > 0, "n = {n}");
+            assert_eq!(core.problem.used_candidates() + core.removed(), p.used_candidates(), "n = {n}");
+            let (lp, lp_core) = (p.lp_relaxation(n).unwrap(), core.problem.lp_relaxation(n).unwrap());
+            assert!(
+                (lp.objective - lp_core.objective).abs() < 1e-6,
+                "n = {n}: {} vs {}",
+                lp.objective,
+                lp_core.objective
+            );
+            for cover in [p.greedy(n), (0..nc).collect()] {
+                let mapped = core.map_cover(&cover);
+                assert_eq!(core.problem.uncovered(&mapped, n), 0, "n = {n}");
+                assert!(mapped.len() <= cover.len());
+            }
+            assert_eq!(p.uncovered(&core.problem.greedy(n), n), 0, "n = {n}");
+        }
     }
 
     #[test]

@@ -116,8 +116,9 @@ struct Solution {
     local_search: Vec<u32>,
     m_b: f64,
     rounded: usize,
-    /// The exact solver's outcome within its node budget, seeded with the local search's
-    /// cover; its lower bound is at least the LP's `ceil(m_b)`.
+    /// The exact solver's outcome within its node budget, on the presolved core, seeded with
+    /// the local search's cover mapped onto it; its lower bound is at least the LP's
+    /// `ceil(m_b)`.
     exact: ExactOutcome,
     greedy_time_s: f64,
     local_search_time_s: f64,
@@ -128,12 +129,11 @@ struct Solution {
     /// Clauses left after the reduction for this n.
     clauses: usize,
     /// The presolved core the LP and the exact solver work on ([`CoverProblem::core_for`]):
-    /// its clauses and the candidates they name, and the presolve's wall time.
-    #[serde(default)]
+    /// its clauses and the candidates they name, and the presolve's wall time. Required: a plan
+    /// written before they existed is refused (as another build's checkpoint, or as a shard
+    /// whose plan does not read) rather than reported with zeros.
     core_clauses: usize,
-    #[serde(default)]
     core_candidates: usize,
-    #[serde(default)]
     core_time_s: f64,
 }
 
@@ -627,7 +627,7 @@ impl Placement {
     /// onto it. With `split` (a single counter, so the prepare workers
     /// are not busy with the others), work that does not need what precedes it runs beside
     /// it: a solver that ignores the start ([`MilpSolver::uses_start`]: HiGHS) begins the
-    /// exact solve at once, beside the heuristics; otherwise the local search from the greedy
+    /// exact solve as soon as the core is presolved, beside the heuristics; otherwise the local search from the greedy
     /// cover runs beside the LP (see [`Placement::heuristics`]). Either gives what the serial
     /// order gives.
     fn solve_counter(
