@@ -24,6 +24,7 @@
 //! checks that stride 1 and the default give the same clauses; with the FriWalk's 0.2 s
 //! period the stride is 1 sample and the scan is exact by construction).
 
+use super::cover::is_sorted_subset;
 use locus_robots::kinematics::Body;
 use locus_robots::metrics::u_p;
 use locus_sensors::MeasurementModel;
@@ -696,8 +697,8 @@ impl PathView {
                 continue;
             }
             match &last {
-                Some(prev) if is_subset(prev, &clause) => continue,
-                Some(prev) if is_subset(&clause, prev) => {
+                Some(prev) if is_sorted_subset(prev, &clause) => continue,
+                Some(prev) if is_sorted_subset(&clause, prev) => {
                     // The new clause is stricter: it replaces the previous one.
                     out.clauses.pop();
                 }
@@ -708,21 +709,6 @@ impl PathView {
         }
         out
     }
-}
-
-/// `a` ⊆ `b` for sorted slices.
-fn is_subset(a: &[u32], b: &[u32]) -> bool {
-    let mut j = 0;
-    for x in a {
-        while j < b.len() && b[j] < *x {
-            j += 1;
-        }
-        if j == b.len() || b[j] != *x {
-            return false;
-        }
-        j += 1;
-    }
-    true
 }
 
 #[cfg(test)]
@@ -941,8 +927,8 @@ mod tests {
 
     #[test]
     fn subset_of_sorted_slices() {
-        assert!(is_subset(&[1, 3], &[1, 2, 3]));
-        assert!(!is_subset(&[1, 4], &[1, 2, 3]));
-        assert!(is_subset(&[], &[1]));
+        assert!(is_sorted_subset(&[1, 3], &[1, 2, 3]));
+        assert!(!is_sorted_subset(&[1, 4], &[1, 2, 3]));
+        assert!(is_sorted_subset(&[], &[1]));
     }
 }

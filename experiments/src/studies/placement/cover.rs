@@ -171,8 +171,8 @@ impl CoverCore {
 /// The width of the clause-range signatures of [`CoverProblem::core_for`]'s domination test.
 const SIGNATURE_BITS: usize = 1024;
 
-/// Whether sorted `a` is a subset of sorted `b`.
-fn is_sorted_subset(a: &[u32], b: &[u32]) -> bool {
+/// Whether sorted `a` is a subset of sorted `b` (the clause generator's subset test too).
+pub(super) fn is_sorted_subset(a: &[u32], b: &[u32]) -> bool {
     if a.len() > b.len() {
         return false;
     }
