@@ -119,6 +119,12 @@ impl Physics {
         let mut pw = PhysicsWorld::new();
         pw.gravity = Vector::ZERO;
         pw.integration_parameters.dt = dt_s;
+        // Contacts are found afresh every tick. Recycling (rapier's default) keeps a pair's
+        // contact points while the pair moved less than 5 cm since they were computed: they may
+        // be that stale, and a contact's outcome then depends on which earlier ticks refreshed
+        // them. Fresh contacts cost little here (a robot meets a few walls) and make a tick's
+        // outcome depend on the poses alone.
+        pw.integration_parameters.contact_recycling = false;
         let groups = InteractionGroups::new(STATIC_GROUP, ROBOT_GROUP, InteractionTestMode::And);
         for shape in world.static_shapes() {
             let builder = match shape {
