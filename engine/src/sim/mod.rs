@@ -128,7 +128,7 @@ impl Simulation {
             .validate(robots.len(), anchors)
             .map_err(|(field, message)| EngineError::Config { field, message })?;
         let dt_s = cfg.physics_tick_ns as f64 / 1e9;
-        let mut physics = Physics::new(&world, dt_s);
+        let mut physics = Physics::new(world.clone(), dt_s);
         physics.set_threads(cfg.threads);
         let mut cores = Vec::with_capacity(robots.len());
         let mut infos: Vec<RobotInfo> = Vec::with_capacity(robots.len());

@@ -10,12 +10,19 @@
 //! `sinc(omega dt / 2)`, so after one tick the body lies exactly on the unicycle arc. The
 //! odometry model (an exact arc per sample) and the ground truth then agree up to rounding,
 //! and any estimation error comes from the modelled noise, not from integration error.
+//!
+//! Ticks in which no robot can touch anything skip rapier: [`free`] integrates them with
+//! rapier's own arithmetic (same poses, bit for bit) and tells rapier the poses before it next
+//! steps.
 
-use crate::sim::parallel::for_each_chunk_zip;
+mod free;
+
+use crate::sim::parallel::{for_each_chunk, for_each_chunk_zip};
+use free::{FreeFlight, Integrator};
 use locus_worlds::StaticShape;
 use locus_worlds::{Pose, World, wrap_angle};
 use rapier2d_f64::prelude::*;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 /// Robots per thread before the per-robot physics passes (the commanded velocities, the
 /// headings after a step) are split: ~30-60 ns per robot, against ~10-50 us per dispatch.
@@ -28,30 +35,43 @@ const STATIC_GROUP: Group = Group::GROUP_2;
 /// The physics state of one simulation.
 pub struct Physics {
     world: PhysicsWorld,
+    /// The map the static colliders came from: its clearance queries bound free flight.
+    map: Arc<World>,
     robots: Vec<RigidBodyHandle>,
     robot_colliders: Vec<ColliderHandle>,
     dt_s: f64,
     events: ContactCollector,
     /// Threads for the per-robot passes (1 = none).
     threads: usize,
-    /// Every robot's rapier heading, `rotation().angle()`, and its pose since the last step
-    /// (or its insertion): bodies move only in [`Physics::step`], which refreshes both in one
+    /// Every robot's rapier pose, heading `rotation().angle()` and pose since the last step
+    /// (or its insertion): bodies move only in [`Physics::step`], which refreshes them in one
     /// (parallel) pass over the bodies, so the command and the poses read them instead of
-    /// each taking the arctangent again and visiting the body arena once more, serially.
+    /// each taking the arctangent again and visiting the body arena once more, serially. After
+    /// a free tick rapier's bodies lag behind these (`rapier_stale`).
     truth: Vec<BodyTruth>,
     /// The robots' collision shapes by radius (bits): robots of one radius share one ball, so
     /// the per-tick AABB refresh of every collider reads one shape instead of one heap
     /// allocation per robot (the same ball, so the same numbers).
     shapes: Vec<(u64, SharedShape)>,
-    /// Scratch of [`Physics::command_all`]: each robot's velocity (linear, angular) and the
-    /// chord factor of that angular velocity (reused while it stays the same, as a figure
-    /// eight's does for a whole lobe: it costs a sine).
+    /// Each robot's velocity for the next tick (linear, angular), set by the commands and
+    /// handed to rapier when it steps, and the chord factor of that angular velocity (reused
+    /// while it stays the same, as a figure eight's does for a whole lobe: it costs a sine).
     velocities: Vec<(Vector, f64, f64)>,
+    /// Free flight: its budgets, rapier's integration replayed, whether the last tick was
+    /// free, and whether rapier's bodies still hold the poses before the free ticks.
+    free: FreeFlight,
+    integrator: Integrator,
+    last_tick_free: bool,
+    rapier_stale: bool,
 }
 
 /// A robot body's state as the last step left it (see [`Physics::step`]).
 #[derive(Clone, Copy, Debug)]
 struct BodyTruth {
+    /// rapier's pose of the body.
+    position: rapier2d_f64::math::Pose,
+    /// The body's centre of mass in its frame, as rapier computed it.
+    local_com: Vector,
     /// rapier's heading, unwrapped as `rotation().angle()` gives it.
     angle_rad: f64,
     /// The pose: the body's translation and the wrapped heading.
@@ -60,9 +80,13 @@ struct BodyTruth {
 
 impl BodyTruth {
     fn of(body: &RigidBody) -> Self {
-        let t = body.translation();
-        let angle_rad = body.rotation().angle();
-        Self { angle_rad, pose: Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(angle_rad) } }
+        Self::at(*body.position(), body.local_center_of_mass())
+    }
+
+    fn at(position: rapier2d_f64::math::Pose, local_com: Vector) -> Self {
+        let t = position.translation;
+        let angle_rad = position.rotation.angle();
+        Self { position, local_com, angle_rad, pose: Pose { x_m: t.x, y_m: t.y, theta_rad: wrap_angle(angle_rad) } }
     }
 }
 
@@ -115,7 +139,7 @@ fn v2(p: [f64; 2]) -> Vector {
 
 impl Physics {
     /// A physics world holding the static geometry of `world`, stepping `dt_s` per tick.
-    pub fn new(world: &World, dt_s: f64) -> Self {
+    pub fn new(world: Arc<World>, dt_s: f64) -> Self {
         let mut pw = PhysicsWorld::new();
         pw.gravity = Vector::ZERO;
         pw.integration_parameters.dt = dt_s;
@@ -123,7 +147,7 @@ impl Physics {
         // contact points while the pair moved less than 5 cm since they were computed: they may
         // be that stale, and a contact's outcome then depends on which earlier ticks refreshed
         // them. Fresh contacts cost little here (a robot meets a few walls) and make a tick's
-        // outcome depend on the poses alone.
+        // outcome depend on the poses alone, which free flight relies on.
         pw.integration_parameters.contact_recycling = false;
         let groups = InteractionGroups::new(STATIC_GROUP, ROBOT_GROUP, InteractionTestMode::And);
         for shape in world.static_shapes() {
@@ -146,8 +170,11 @@ impl Physics {
                 pw.colliders.insert(b.collision_groups(groups).friction(0.0).user_data(STATIC_TAG).build());
             }
         }
+        let free = FreeFlight::new(pw.integration_parameters.prediction_distance());
+        let integrator = Integrator::new(&pw.integration_parameters);
         Self {
             world: pw,
+            map: world,
             robots: Vec::new(),
             robot_colliders: Vec::new(),
             dt_s,
@@ -156,6 +183,10 @@ impl Physics {
             truth: Vec::new(),
             shapes: Vec::new(),
             velocities: Vec::new(),
+            free,
+            integrator,
+            last_tick_free: false,
+            rapier_stale: false,
         }
     }
 
@@ -199,6 +230,7 @@ impl Physics {
         self.robot_colliders.push(c);
         self.truth.push(BodyTruth::of(&self.world.bodies[h]));
         self.velocities.push((Vector::ZERO, 0.0, Self::chord_factor(0.0, self.dt_s)));
+        self.free.add_robot(radius_m);
         index
     }
 
@@ -212,20 +244,15 @@ impl Physics {
         self.truth[i].pose
     }
 
-    /// The linear velocity that moves a body at rapier heading `theta_rad` along the exact
-    /// unicycle arc of `(v, omega)` in one tick of `dt_s`: along the mid-tick heading, scaled
-    /// by the chord factor `sinc(omega dt / 2)`.
-    fn arc_velocity(theta_rad: f64, v_mps: f64, omega_radps: f64, dt_s: f64) -> Vector {
-        Self::arc_velocity_with(theta_rad, v_mps, omega_radps, dt_s, Self::chord_factor(omega_radps, dt_s))
-    }
-
     /// `sinc(omega dt / 2)`: chord length / arc length of the exact unicycle arc.
     fn chord_factor(omega_radps: f64, dt_s: f64) -> f64 {
         let half = 0.5 * omega_radps * dt_s;
         if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half }
     }
 
-    /// [`Physics::arc_velocity`] with its chord factor given.
+    /// The linear velocity that moves a body at rapier heading `theta_rad` along the exact
+    /// unicycle arc of `(v, omega)` in one tick of `dt_s`: along the mid-tick heading, scaled
+    /// by the chord factor `chord` ([`Physics::chord_factor`]).
     fn arc_velocity_with(theta_rad: f64, v_mps: f64, omega_radps: f64, dt_s: f64, chord: f64) -> Vector {
         let half = 0.5 * omega_radps * dt_s;
         let heading = theta_rad + half;
@@ -235,25 +262,17 @@ impl Physics {
 
     /// Sets robot `i`'s velocity for the next tick from its command.
     pub fn command(&mut self, i: usize, v_mps: f64, omega_radps: f64) {
-        let linvel = Self::arc_velocity(self.truth[i].angle_rad, v_mps, omega_radps, self.dt_s);
-        let b = &mut self.world.bodies[self.robots[i]];
-        b.set_linvel(linvel, true);
-        b.set_angvel(omega_radps, true);
+        let chord = Self::chord_factor(omega_radps, self.dt_s);
+        let linvel = Self::arc_velocity_with(self.truth[i].angle_rad, v_mps, omega_radps, self.dt_s, chord);
+        self.velocities[i] = (linvel, omega_radps, chord);
     }
 
     /// [`Physics::command`] for every robot, `command(i)` giving robot `i`'s `(v, omega)`:
-    /// the velocities computed and set in parallel.
-    ///
-    /// The bodies are taken from one walk of the arena (in robot order, see
-    /// [`Physics::add_robot`]), which puts every body in rapier's modified set in index order
-    /// exactly as indexing them one by one did; each body is then set by whichever thread has
-    /// its chunk, and a body's values depend on nothing else.
+    /// the velocities computed in parallel (a robot's depend on nothing else).
     pub fn command_all(&mut self, command: impl Fn(usize) -> (f64, f64) + Sync) {
         let (truth, dt_s) = (&self.truth, self.dt_s);
-        let mut bodies: Vec<&mut RigidBody> = self.world.bodies.iter_mut().map(|(_, b)| b).collect();
-        debug_assert_eq!(bodies.len(), self.velocities.len());
-        let pass = |chunk: &mut [&mut RigidBody], velocities: &mut [(Vector, f64, f64)], offset: usize| {
-            for (k, (body, out)) in chunk.iter_mut().zip(velocities).enumerate() {
+        let pass = |velocities: &mut [(Vector, f64, f64)], offset: usize| {
+            for (k, out) in velocities.iter_mut().enumerate() {
                 let i = offset + k;
                 let (v_mps, omega_radps) = command(i);
                 // The same bits in, the same chord factor out.
@@ -264,12 +283,10 @@ impl Physics {
                 };
                 let linvel = Self::arc_velocity_with(truth[i].angle_rad, v_mps, omega_radps, dt_s, chord);
                 *out = (linvel, omega_radps, chord);
-                body.set_linvel(linvel, true);
-                body.set_angvel(omega_radps, true);
             }
             None::<()>
         };
-        for_each_chunk_zip(&mut bodies, &mut self.velocities, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, pass);
+        for_each_chunk(&mut self.velocities, self.threads, MIN_ROBOTS_PER_THREAD_PHYSICS, pass);
     }
 
     /// Advances one tick; returns the contacts that started during it.
@@ -279,14 +296,49 @@ impl Physics {
     }
 
     /// The rapier half of [`Physics::step`]: the bodies move (one thread; what may run beside
-    /// it, see [`crate::sim::parallel::alongside`]).
+    /// it, see [`crate::sim::parallel::alongside`]). In a tick where no robot can touch
+    /// anything they move by free flight instead, as rapier would move them.
     pub(crate) fn step_bodies(&mut self) {
-        self.world.step_with_events(&(), &self.events);
+        let dt_s = self.dt_s;
+        let velocities = &self.velocities;
+        let travel_m = |i: usize| velocities[i].0.length() * dt_s;
+        let truth = &self.truth;
+        let position = |i: usize| [truth[i].pose.x_m, truth[i].pose.y_m];
+        self.last_tick_free = self.free.admits(&self.map, position, travel_m);
+        if self.last_tick_free {
+            for (t, &(linvel, angvel, _)) in self.truth.iter_mut().zip(&self.velocities) {
+                let next = free::integrate(&self.integrator, t.position, t.local_com, linvel, angvel);
+                *t = BodyTruth::at(next, t.local_com);
+            }
+            let velocities = &self.velocities;
+            self.free.spend(|i| velocities[i].0.length() * dt_s);
+            self.free.free_ticks += 1;
+            self.rapier_stale = true;
+        } else {
+            // One walk of the arena (robot order, see `add_robot`) puts every body in
+            // rapier's modified set in index order, as indexing them one by one would.
+            let stale = std::mem::take(&mut self.rapier_stale);
+            for ((_, body), (t, &(linvel, angvel, _))) in
+                self.world.bodies.iter_mut().zip(self.truth.iter().zip(&self.velocities))
+            {
+                if stale {
+                    body.set_position(t.position, true);
+                }
+                body.set_linvel(linvel, true);
+                body.set_angvel(angvel, true);
+            }
+            self.world.step_with_events(&(), &self.events);
+            self.free.forget();
+        }
     }
 
     /// The rest of [`Physics::step`] after [`Physics::step_bodies`]: the headings and poses
     /// read back (split over the threads), and the contacts that started.
     pub(crate) fn finish_step(&mut self) -> Vec<Contact> {
+        if self.last_tick_free {
+            // Free flight moved the truth itself, and nothing touched.
+            return Vec::new();
+        }
         // One walk of the arena (robot order, see `add_robot`), the heading and pose in parallel.
         let mut bodies: Vec<&RigidBody> = self.world.bodies.iter().map(|(_, b)| b).collect();
         debug_assert_eq!(bodies.len(), self.truth.len());
@@ -316,11 +368,71 @@ impl Physics {
         out
     }
 
+    /// Ticks so far that free flight integrated instead of rapier.
+    pub fn free_ticks(&self) -> u64 {
+        self.free.free_ticks
+    }
+
+    /// Turns free flight off (or on again): every tick then goes to rapier. For tests and
+    /// benchmarks comparing the two; the poses are the same either way.
+    pub fn set_free_flight(&mut self, enabled: bool) {
+        self.free.enabled = enabled;
+    }
+
     /// Writes every robot's pose into `out` (reusing its allocation); returns false when a
     /// pose is not finite or rapier quarantined a body for being non-finite.
     pub fn poses_into(&self, out: &mut Vec<Pose>) -> bool {
         out.clear();
         out.extend(self.truth.iter().map(|t| t.pose));
         out.iter().all(Pose::is_finite) && self.world.quarantine().is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Six robots weaving through `uwb_arena` for 30 s: one at 3 m/s, one spinning in place at
+    /// 100 rad/s (beyond rapier's 45-degrees-per-tick cap), four at 0.4 m/s, so they pass each
+    /// other and the walls, bump into both, and ticks alternate between free flight and rapier
+    /// (about 1 800 free). Returns every tick's poses and contacts, and the free ticks.
+    fn weave(free_flight: bool) -> (Vec<Vec<Pose>>, Vec<Vec<Contact>>, u64) {
+        let world = Arc::new(World::builtin("uwb_arena").expect("uwb_arena is built in"));
+        let mut physics = Physics::new(world, 0.01);
+        physics.set_free_flight(free_flight);
+        for i in 0..6 {
+            let start = Pose::new(-6.0 + 3.0 * (i % 3) as f64, -2.0 + 4.0 * (i / 3) as f64, 0.5 * i as f64);
+            physics.add_robot(&start, 0.2);
+        }
+        let (mut poses, mut contacts) = (Vec::new(), Vec::new());
+        for tick in 0..3000 {
+            let t_s = tick as f64 * 0.01;
+            physics.command_all(|i| match i {
+                5 => (0.0, 100.0),
+                _ => (if i == 0 { 3.0 } else { 0.4 }, 1.5 * (0.7 * t_s + i as f64).sin()),
+            });
+            contacts.push(physics.step());
+            let mut out = Vec::new();
+            assert!(physics.poses_into(&mut out), "finite poses at tick {tick}");
+            poses.push(out);
+        }
+        (poses, contacts, physics.free_ticks())
+    }
+
+    #[test]
+    fn free_flight_matches_rapier() {
+        let (free, free_contacts, free_ticks) = weave(true);
+        let (rapier, rapier_contacts, none) = weave(false);
+        assert_eq!(none, 0, "free flight off: every tick is rapier's");
+        assert!((300..2700).contains(&free_ticks), "both kinds of tick are exercised: {free_ticks} free of 3000");
+        let touches: usize = rapier_contacts.iter().map(Vec::len).sum();
+        assert!(touches >= 6, "robots bump into walls and each other: {touches} contacts");
+        assert_eq!(free_contacts, rapier_contacts);
+        for (tick, (a, b)) in free.iter().zip(&rapier).enumerate() {
+            for (i, (p, q)) in a.iter().zip(b).enumerate() {
+                let bits = |p: &Pose| [p.x_m.to_bits(), p.y_m.to_bits(), p.theta_rad.to_bits()];
+                assert_eq!(bits(p), bits(q), "robot {i} at tick {tick}: {p:?} against {q:?}");
+            }
+        }
     }
 }
