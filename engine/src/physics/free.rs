@@ -23,7 +23,7 @@ use rapier2d_f64::math::{Pose, Rotation};
 
 /// Longest travel granted at one check (m): beyond it a robot is checked again, and robots
 /// farther apart than twice it plus their radii and the margin never constrain each other.
-const BUDGET_CAP_M: f64 = 0.5;
+const BUDGET_CAP_M: f64 = 0.25;
 /// Ticks between checks once a check found a robot near something: doubled from 1 at each
 /// failed check up to this, so a robot resting against a wall costs one check per 0.3 s.
 const MAX_BACKOFF_TICKS: u64 = 32;
@@ -136,20 +136,15 @@ impl FreeFlight {
         self.next_check_tick = self.next_check_tick.max(self.tick + 2);
     }
 
-    /// Whether the coming tick, in which robot `i` travels `travel_m(i)`, may be integrated
+    /// Whether the coming tick, in which robot `i` travels `travel_m[i]`, may be integrated
     /// here: every travel fits its budget, if need be after checking every robot's budget
     /// again at `positions(i)` against `map`.
-    pub(super) fn admits(
-        &mut self,
-        map: &World,
-        positions: impl Fn(usize) -> [f64; 2],
-        travel_m: impl Fn(usize) -> f64,
-    ) -> bool {
+    pub(super) fn admits(&mut self, map: &World, positions: impl Fn(usize) -> [f64; 2], travel_m: &[f64]) -> bool {
         self.tick += 1;
         if !self.enabled {
             return false;
         }
-        let fits = |budget: &[f64]| budget.iter().enumerate().all(|(i, b)| *b >= travel_m(i));
+        let fits = |budget: &[f64]| budget.iter().zip(travel_m).all(|(b, t)| *b >= *t);
         if fits(&self.budget_m) {
             return true;
         }
@@ -168,9 +163,9 @@ impl FreeFlight {
     }
 
     /// After a tick integrated here: each robot's budget shrinks by its travel.
-    pub(super) fn spend(&mut self, travel_m: impl Fn(usize) -> f64) {
-        for (i, b) in self.budget_m.iter_mut().enumerate() {
-            *b -= travel_m(i);
+    pub(super) fn spend(&mut self, travel_m: &[f64]) {
+        for (b, t) in self.budget_m.iter_mut().zip(travel_m) {
+            *b -= t;
         }
     }
 
@@ -206,9 +201,17 @@ impl FreeFlight {
             for key in (cx - 1..=cx + 1).flat_map(|x| (cy - 1..=cy + 1).map(move |y| (x, y))) {
                 let from = grid.partition_point(|(k, _)| *k < key);
                 for &(_, j) in grid[from..].iter().take_while(|(k, _)| *k == key) {
-                    if j != i {
-                        let q = positions(j);
-                        let gap_m = (p[0] - q[0]).hypot(p[1] - q[1]) - r - self.radius_m[j];
+                    if j == i || budget < 0.0 {
+                        // Itself, or already too close to something for any travel.
+                        continue;
+                    }
+                    let q = positions(j);
+                    let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                    // Only a robot nearer than this lowers the budget: most are not, and the
+                    // squared test spares them the exact distance.
+                    let lowers_m = 2.0 * budget + self.margin_m + r + self.radius_m[j];
+                    if dx * dx + dy * dy < lowers_m * lowers_m {
+                        let gap_m = dx.hypot(dy) - r - self.radius_m[j];
                         budget = budget.min(0.5 * (gap_m - self.margin_m));
                     }
                 }

@@ -61,6 +61,8 @@ pub struct Physics {
     /// free, and whether rapier's bodies still hold the poses before the free ticks.
     free: FreeFlight,
     integrator: Integrator,
+    /// Scratch: each robot's travel in the coming tick (m).
+    travel_m: Vec<f64>,
     last_tick_free: bool,
     rapier_stale: bool,
 }
@@ -185,6 +187,7 @@ impl Physics {
             velocities: Vec::new(),
             free,
             integrator,
+            travel_m: Vec::new(),
             last_tick_free: false,
             rapier_stale: false,
         }
@@ -300,18 +303,17 @@ impl Physics {
     /// anything they move by free flight instead, as rapier would move them.
     pub(crate) fn step_bodies(&mut self) {
         let dt_s = self.dt_s;
-        let velocities = &self.velocities;
-        let travel_m = |i: usize| velocities[i].0.length() * dt_s;
+        self.travel_m.clear();
+        self.travel_m.extend(self.velocities.iter().map(|v| v.0.length() * dt_s));
         let truth = &self.truth;
         let position = |i: usize| [truth[i].pose.x_m, truth[i].pose.y_m];
-        self.last_tick_free = self.free.admits(&self.map, position, travel_m);
+        self.last_tick_free = self.free.admits(&self.map, position, &self.travel_m);
         if self.last_tick_free {
             for (t, &(linvel, angvel, _)) in self.truth.iter_mut().zip(&self.velocities) {
                 let next = free::integrate(&self.integrator, t.position, t.local_com, linvel, angvel);
                 *t = BodyTruth::at(next, t.local_com);
             }
-            let velocities = &self.velocities;
-            self.free.spend(|i| velocities[i].0.length() * dt_s);
+            self.free.spend(&self.travel_m);
             self.free.free_ticks += 1;
             self.rapier_stale = true;
         } else {
