@@ -160,9 +160,12 @@ fn killed_at_random_points(args: &[&str], seed: u64, kills: usize) {
             break;
         }
     }
+    // A kill can land before the batch wrote its checkpoint (a fast batch: the delays are
+    // fractions of its wall time); the last attempt resumes whenever one was left.
+    let left = out.join(CHECKPOINT).exists();
     let o = exec_ok(&a);
     let err = stderr(&o);
-    assert!(landed == 0 || err.contains("note: resuming"), "the last attempt resumed:\n{err}");
+    assert!(!left || err.contains("note: resuming"), "the last attempt resumed:\n{err}");
     assert_same_outputs(&reference, &out);
     // Otherwise the test tested nothing: most kills came while runs remained, and resumed.
     assert!(landed >= kills / 2, "only {landed} of {kills} kills came before the batch finished");
@@ -174,15 +177,16 @@ fn killed_at_random_points(args: &[&str], seed: u64, kills: usize) {
 
 #[test]
 fn sigkill_at_random_points_then_resume_writes_the_same_bytes() {
-    // Consistency: 200 short runs of large records (every log sample of four robots).
-    killed_at_random_points(&["run", "quickstart", "--quick", "--runs", "200", "--threads", "2"], 0x5eed_0001, 5);
+    // Consistency: 400 short runs of large records (every log sample of four robots), about 1 s.
+    killed_at_random_points(&["run", "quickstart", "--quick", "--runs", "400", "--threads", "2"], 0x5eed_0001, 5);
 }
 
 #[test]
 fn sigkill_of_a_tracking_shard_then_resume_writes_the_same_shard_file() {
-    // Tracking: many short runs, one shard of them (its output is shard.json).
+    // Tracking: many short runs, one shard of them (its output is shard.json). 600 runs take
+    // about 0.5 s, so most kills come after some runs are saved.
     killed_at_random_points(
-        &["run", "uwb_straight", "--quick", "--runs", "120", "--shard", "1/2", "--threads", "2"],
+        &["run", "uwb_straight", "--quick", "--runs", "600", "--shard", "1/2", "--threads", "2"],
         0x5eed_0002,
         4,
     );
@@ -192,7 +196,8 @@ fn sigkill_of_a_tracking_shard_then_resume_writes_the_same_shard_file() {
 fn stopped_by(sig: i32, twice: bool, code: i32) {
     let tmp = tempfile::tempdir().expect("temp dir");
     let (reference, out) = (tmp.path().join("reference"), tmp.path().join("out"));
-    let args = ["run", "uwb_straight", "--quick", "--runs", "80", "--threads", "2"];
+    // 300 runs take about 0.7 s: time for the signal to come while runs remain.
+    let args = ["run", "uwb_straight", "--quick", "--runs", "300", "--threads", "2"];
     reference_run(&args, &reference);
     let mut a = args.to_vec();
     a.extend(["--out", s(&out)]);
@@ -207,12 +212,12 @@ fn stopped_by(sig: i32, twice: bool, code: i32) {
     assert_eq!(status.code(), Some(code), "{status}:\n{err}");
     if !twice {
         assert!(err.contains("stopping after the runs in flight"), "{err}");
-        let saved_in = format!("of 80 runs; the finished runs are saved in {}", s(&out.join(CHECKPOINT)));
+        let saved_in = format!("of 300 runs; the finished runs are saved in {}", s(&out.join(CHECKPOINT)));
         assert!(err.contains(&saved_in), "{err}");
         assert!(err.contains("to resume, run the same command again"), "{err}");
     }
     let saved = saved_runs(&out);
-    assert!((3..80).contains(&saved), "{saved} runs saved");
+    assert!((3..300).contains(&saved), "{saved} runs saved");
     let o = exec_ok(&a);
     assert!(stderr(&o).contains("note: resuming"), "{}", stderr(&o));
     assert_same_outputs(&reference, &out);
