@@ -25,7 +25,8 @@ use rapier2d_f64::math::{Pose, Rotation};
 /// farther apart than twice it plus their radii and the margin never constrain each other.
 const BUDGET_CAP_M: f64 = 0.25;
 /// Ticks between checks once a check found a robot near something: doubled from 1 at each
-/// failed check up to this, so a robot resting against a wall costs one check per 0.3 s.
+/// failed check up to this, so a robot resting against a wall costs one check per 32 ticks
+/// (0.32 s at the default 10 ms tick).
 const MAX_BACKOFF_TICKS: u64 = 32;
 
 /// Rapier's integration of a contact-free dynamic body, as its staged island solver does it.
@@ -58,8 +59,10 @@ impl Integrator {
 /// The steps and their order are rapier 0.36's (`staged_island_solver::worker`): the solver
 /// pose is the centre of mass; each substep adds the (zero) force increment, caps the speeds,
 /// turns the rotation by the linearised angle and renormalises it, and moves the centre; the
-/// writeback moves back from the centre of mass. The unit test `free_flight_matches_rapier`
-/// holds it to rapier's bits.
+/// writeback moves back from the centre of mass. The unit tests `free_flight_matches_rapier*`
+/// (robots in `uwb_arena` and on a crowded `floor`, contacts and corners included) hold it and
+/// the budgets to rapier's bits. The assumptions on the body (no damping, forces, extra solver
+/// iterations, CCD or fast rotation) are asserted where bodies are built.
 pub(super) fn integrate(
     step: &Integrator,
     position: Pose,
@@ -196,7 +199,13 @@ impl FreeFlight {
                 continue;
             }
             let r = self.radius_m[i];
-            let mut budget = BUDGET_CAP_M.min(map.clearance(p) - r - self.margin_m);
+            let static_m = map.clearance(p) - r - self.margin_m;
+            if static_m.is_nan() {
+                // A radius that is not a number: never free.
+                self.budget_m[i] = f64::NAN;
+                continue;
+            }
+            let mut budget = BUDGET_CAP_M.min(static_m);
             let (cx, cy) = cell(p);
             for key in (cx - 1..=cx + 1).flat_map(|x| (cy - 1..=cy + 1).map(move |y| (x, y))) {
                 let from = grid.partition_point(|(k, _)| *k < key);

@@ -140,7 +140,8 @@ fn v2(p: [f64; 2]) -> Vector {
 }
 
 impl Physics {
-    /// A physics world holding the static geometry of `world`, stepping `dt_s` per tick.
+    /// A physics world holding the static geometry of `world`, stepping `dt_s` per tick. The
+    /// same map answers free flight's clearance queries, so they measure to these colliders.
     pub fn new(world: Arc<World>, dt_s: f64) -> Self {
         let mut pw = PhysicsWorld::new();
         pw.gravity = Vector::ZERO;
@@ -224,6 +225,16 @@ impl Physics {
             .active_events(ActiveEvents::COLLISION_EVENTS)
             .user_data(index as u128)
             .build();
+        // What free flight's replay of rapier's integration assumes of a body (free.rs).
+        debug_assert!(
+            body.linear_damping() == 0.0
+                && body.angular_damping() == 0.0
+                && body.additional_solver_iterations() == 0
+                && body.soft_ccd_prediction() == 0.0
+                && !body.is_ccd_enabled()
+                && !body.is_fast_rotation_allowed(),
+            "free flight replays an undamped body without extra iterations or CCD"
+        );
         let h = self.world.bodies.insert(body);
         // Robots are the only bodies and are never removed, so the body arena holds robot i
         // at slot i and iterating it visits the robots in index order (the passes rely on it).
@@ -263,7 +274,8 @@ impl Physics {
         Vector::new(speed * heading.cos(), speed * heading.sin())
     }
 
-    /// Sets robot `i`'s velocity for the next tick from its command.
+    /// Sets robot `i`'s velocity from its command. It holds until the next command, and every
+    /// tick starts from it: what a contact left of a body's velocity does not carry over.
     pub fn command(&mut self, i: usize, v_mps: f64, omega_radps: f64) {
         let chord = Self::chord_factor(omega_radps, self.dt_s);
         let linvel = Self::arc_velocity_with(self.truth[i].angle_rad, v_mps, omega_radps, self.dt_s, chord);
@@ -304,7 +316,14 @@ impl Physics {
     pub(crate) fn step_bodies(&mut self) {
         let dt_s = self.dt_s;
         self.travel_m.clear();
-        self.travel_m.extend(self.velocities.iter().map(|v| v.0.length() * dt_s));
+        // The disc's centre is the pose origin: it moves with the centre of mass plus the
+        // centre of mass's turn about it (zero for the centred ball every robot is).
+        self.travel_m.extend(
+            self.velocities
+                .iter()
+                .zip(&self.truth)
+                .map(|(v, t)| (v.0.length() + t.local_com.length() * v.1.abs()) * dt_s),
+        );
         let truth = &self.truth;
         let position = |i: usize| [truth[i].pose.x_m, truth[i].pose.y_m];
         self.last_tick_free = self.free.admits(&self.map, position, &self.travel_m);
@@ -394,47 +413,108 @@ impl Physics {
 mod tests {
     use super::*;
 
-    /// Six robots weaving through `uwb_arena` for 30 s: one at 3 m/s, one spinning in place at
-    /// 100 rad/s (beyond rapier's 45-degrees-per-tick cap), four at 0.4 m/s, so they pass each
-    /// other and the walls, bump into both, and ticks alternate between free flight and rapier
-    /// (about 1 800 free). Returns every tick's poses and contacts, and the free ticks.
-    fn weave(free_flight: bool) -> (Vec<Vec<Pose>>, Vec<Vec<Contact>>, u64) {
-        let world = Arc::new(World::builtin("uwb_arena").expect("uwb_arena is built in"));
+    /// What a tick leaves of every robot: rapier's pose bits (translation, rotation re and im).
+    type Bits = Vec<[u64; 4]>;
+
+    /// `ticks` 10 ms ticks of robots starting at `starts` (radius 0.2 m) in the built-in
+    /// `world`, commanded by `command(robot, time)`: every tick's pose bits and contacts, and the
+    /// free ticks.
+    fn drive(
+        world: &str,
+        starts: &[Pose],
+        ticks: usize,
+        free_flight: bool,
+        command: impl Fn(usize, f64) -> (f64, f64) + Sync,
+    ) -> (Vec<Bits>, Vec<Vec<Contact>>, u64) {
+        let world = Arc::new(World::builtin(world).expect("a built-in world"));
         let mut physics = Physics::new(world, 0.01);
         physics.set_free_flight(free_flight);
-        for i in 0..6 {
-            let start = Pose::new(-6.0 + 3.0 * (i % 3) as f64, -2.0 + 4.0 * (i / 3) as f64, 0.5 * i as f64);
-            physics.add_robot(&start, 0.2);
+        for start in starts {
+            physics.add_robot(start, 0.2);
         }
-        let (mut poses, mut contacts) = (Vec::new(), Vec::new());
-        for tick in 0..3000 {
+        let (mut bits, mut contacts) = (Vec::new(), Vec::new());
+        for tick in 0..ticks {
             let t_s = tick as f64 * 0.01;
-            physics.command_all(|i| match i {
-                5 => (0.0, 100.0),
-                _ => (if i == 0 { 3.0 } else { 0.4 }, 1.5 * (0.7 * t_s + i as f64).sin()),
-            });
+            physics.command_all(|i| command(i, t_s));
             contacts.push(physics.step());
             let mut out = Vec::new();
             assert!(physics.poses_into(&mut out), "finite poses at tick {tick}");
-            poses.push(out);
+            bits.push(
+                physics
+                    .truth
+                    .iter()
+                    .map(|t| {
+                        let (p, r) = (t.position.translation, t.position.rotation);
+                        [p.x.to_bits(), p.y.to_bits(), r.re.to_bits(), r.im.to_bits()]
+                    })
+                    .collect(),
+            );
         }
-        (poses, contacts, physics.free_ticks())
+        (bits, contacts, physics.free_ticks())
     }
 
-    #[test]
-    fn free_flight_matches_rapier() {
-        let (free, free_contacts, free_ticks) = weave(true);
-        let (rapier, rapier_contacts, none) = weave(false);
+    /// Runs `drive` with and without free flight and asserts the same bits and contacts every
+    /// tick, `free` free ticks within the range, and at least `touches` contacts.
+    fn same_with_and_without(
+        world: &str,
+        starts: &[Pose],
+        ticks: usize,
+        free: std::ops::Range<u64>,
+        touches: usize,
+        command: impl Fn(usize, f64) -> (f64, f64) + Sync,
+    ) {
+        let (with, with_contacts, free_ticks) = drive(world, starts, ticks, true, &command);
+        let (without, without_contacts, none) = drive(world, starts, ticks, false, &command);
         assert_eq!(none, 0, "free flight off: every tick is rapier's");
-        assert!((300..2700).contains(&free_ticks), "both kinds of tick are exercised: {free_ticks} free of 3000");
-        let touches: usize = rapier_contacts.iter().map(Vec::len).sum();
-        assert!(touches >= 6, "robots bump into walls and each other: {touches} contacts");
-        assert_eq!(free_contacts, rapier_contacts);
-        for (tick, (a, b)) in free.iter().zip(&rapier).enumerate() {
+        assert!(free.contains(&free_ticks), "both kinds of tick are exercised: {free_ticks} free of {ticks}");
+        let n: usize = without_contacts.iter().map(Vec::len).sum();
+        assert!(n >= touches, "robots bump into walls and each other: {n} contacts");
+        assert_eq!(with_contacts, without_contacts);
+        for (tick, (a, b)) in with.iter().zip(&without).enumerate() {
             for (i, (p, q)) in a.iter().zip(b).enumerate() {
-                let bits = |p: &Pose| [p.x_m.to_bits(), p.y_m.to_bits(), p.theta_rad.to_bits()];
-                assert_eq!(bits(p), bits(q), "robot {i} at tick {tick}: {p:?} against {q:?}");
+                assert_eq!(p, q, "robot {i} at tick {tick}");
             }
         }
+    }
+
+    /// Six robots weaving through `uwb_arena` for 30 s: one at 3 m/s, one spinning in place at
+    /// 100 rad/s (beyond rapier's 45-degrees-per-tick cap), four at 0.4 m/s, so they pass each
+    /// other and the walls, bump into both, and ticks alternate between free flight and rapier
+    /// (about 1 800 free).
+    #[test]
+    fn free_flight_matches_rapier() {
+        let starts: Vec<Pose> = (0..6)
+            .map(|i| Pose::new(-6.0 + 3.0 * (i % 3) as f64, -2.0 + 4.0 * (i / 3) as f64, 0.5 * i as f64))
+            .collect();
+        same_with_and_without("uwb_arena", &starts, 3000, 300..2700, 6, |i, t_s| match i {
+            5 => (0.0, 100.0),
+            _ => (if i == 0 { 3.0 } else { 0.4 }, 1.5 * (0.7 * t_s + i as f64).sin()),
+        });
+    }
+
+    /// Twenty robots roaming the office `floor` (rooms, doors, corners) for 60 s at 0.3 to
+    /// 1.5 m/s: contact pairs appear and vanish during free stretches, robots hit corners (two
+    /// walls in one tick) and each other (about 85 contacts, 2 100 free ticks of 6 000), and
+    /// rapier must still come out the same.
+    #[test]
+    fn free_flight_matches_rapier_on_a_crowded_floor() {
+        let world = World::builtin("floor").expect("floor is built in");
+        let b = *world.bounds();
+        let mut starts: Vec<Pose> = Vec::new();
+        let mut y = b.min[1] + 0.5;
+        while y < b.max[1] && starts.len() < 20 {
+            let mut x = b.min[0] + 0.5;
+            while x < b.max[0] && starts.len() < 20 {
+                if world.clearance([x, y]) > 0.5 {
+                    starts.push(Pose::new(x, y, 0.3 * starts.len() as f64));
+                }
+                x += 1.7;
+            }
+            y += 1.3;
+        }
+        assert_eq!(starts.len(), 20, "free starts on the floor");
+        same_with_and_without("floor", &starts, 6000, 500..5500, 40, |i, t_s| {
+            (0.3 + 0.06 * i as f64, 1.2 * (0.5 * t_s + 0.7 * i as f64).sin() + 0.3 * (1.9 * t_s).cos())
+        });
     }
 }
