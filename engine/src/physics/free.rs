@@ -183,7 +183,8 @@ impl FreeFlight {
     ///
     /// Half the gap each keeps any two robots apart by the margin however both move within
     /// their budgets. Robots are hashed on a grid of cells as wide as the farthest pair that
-    /// can matter, so a check of N robots is O(N log N).
+    /// can matter, so a check of N robots spread out is O(N log N) (robots piled into a few
+    /// cells make it quadratic in a cell's robots).
     fn check(&mut self, map: &World, positions: &impl Fn(usize) -> [f64; 2]) {
         let n = self.radius_m.len();
         let max_radius_m = self.radius_m.iter().copied().fold(0.0, f64::max);
@@ -207,7 +208,8 @@ impl FreeFlight {
             }
             let mut budget = BUDGET_CAP_M.min(static_m);
             let (cx, cy) = cell(p);
-            for key in (cx - 1..=cx + 1).flat_map(|x| (cy - 1..=cy + 1).map(move |y| (x, y))) {
+            let (xs, ys) = (cx.saturating_sub(1)..=cx.saturating_add(1), cy.saturating_sub(1)..=cy.saturating_add(1));
+            for key in xs.flat_map(|x| ys.clone().map(move |y| (x, y))) {
                 let from = grid.partition_point(|(k, _)| *k < key);
                 for &(_, j) in grid[from..].iter().take_while(|(k, _)| *k == key) {
                     if j == i || budget < 0.0 {
