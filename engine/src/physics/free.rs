@@ -167,6 +167,7 @@ impl FreeFlight {
 
     /// After a tick integrated here: each robot's budget shrinks by its travel.
     pub(super) fn spend(&mut self, travel_m: &[f64]) {
+        self.free_ticks += 1;
         for (b, t) in self.budget_m.iter_mut().zip(travel_m) {
             *b -= t;
         }

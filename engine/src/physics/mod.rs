@@ -37,8 +37,6 @@ pub struct Physics {
     world: PhysicsWorld,
     /// The map the static colliders came from: its clearance queries bound free flight.
     map: Arc<World>,
-    robots: Vec<RigidBodyHandle>,
-    robot_colliders: Vec<ColliderHandle>,
     dt_s: f64,
     events: ContactCollector,
     /// Threads for the per-robot passes (1 = none).
@@ -178,8 +176,6 @@ impl Physics {
         Self {
             world: pw,
             map: world,
-            robots: Vec::new(),
-            robot_colliders: Vec::new(),
             dt_s,
             events: ContactCollector::default(),
             threads: 1,
@@ -203,7 +199,7 @@ impl Physics {
     /// Adds a robot body (a disk of `radius_m` centred on the axle mid-point, so the centre of
     /// mass, and the point rapier rotates about, is the pose origin). Returns its index.
     pub fn add_robot(&mut self, pose: &Pose, radius_m: f64) -> usize {
-        let index = self.robots.len();
+        let index = self.truth.len();
         let body = RigidBodyBuilder::dynamic()
             .pose(Pose2::new(Vector::new(pose.x_m, pose.y_m), pose.theta_rad))
             .can_sleep(false)
@@ -239,9 +235,7 @@ impl Physics {
         // Robots are the only bodies and are never removed, so the body arena holds robot i
         // at slot i and iterating it visits the robots in index order (the passes rely on it).
         assert_eq!(h.into_raw_parts().0 as usize, index, "robot bodies fill the arena in order");
-        let c = self.world.colliders.insert_with_parent(collider, h, &mut self.world.bodies);
-        self.robots.push(h);
-        self.robot_colliders.push(c);
+        self.world.colliders.insert_with_parent(collider, h, &mut self.world.bodies);
         self.truth.push(BodyTruth::of(&self.world.bodies[h]));
         self.velocities.push((Vector::ZERO, 0.0, Self::chord_factor(0.0, self.dt_s)));
         self.free.add_robot(radius_m);
@@ -274,16 +268,10 @@ impl Physics {
         Vector::new(speed * heading.cos(), speed * heading.sin())
     }
 
-    /// Sets robot `i`'s velocity from its command. It holds until the next command, and every
-    /// tick starts from it: what a contact left of a body's velocity does not carry over.
-    pub fn command(&mut self, i: usize, v_mps: f64, omega_radps: f64) {
-        let chord = Self::chord_factor(omega_radps, self.dt_s);
-        let linvel = Self::arc_velocity_with(self.truth[i].angle_rad, v_mps, omega_radps, self.dt_s, chord);
-        self.velocities[i] = (linvel, omega_radps, chord);
-    }
-
-    /// [`Physics::command`] for every robot, `command(i)` giving robot `i`'s `(v, omega)`:
-    /// the velocities computed in parallel (a robot's depend on nothing else).
+    /// Sets every robot's velocity from its command, `command(i)` giving robot `i`'s
+    /// `(v, omega)`, computed in parallel (a robot's depend on nothing else). A velocity holds
+    /// until the next command, and every tick starts from it: what a contact left of a body's
+    /// velocity does not carry over.
     pub fn command_all(&mut self, command: impl Fn(usize) -> (f64, f64) + Sync) {
         let (truth, dt_s) = (&self.truth, self.dt_s);
         let pass = |velocities: &mut [(Vector, f64, f64)], offset: usize| {
@@ -333,7 +321,6 @@ impl Physics {
                 *t = BodyTruth::at(next, t.local_com);
             }
             self.free.spend(&self.travel_m);
-            self.free.free_ticks += 1;
             self.rapier_stale = true;
         } else {
             // One walk of the arena (robot order, see `add_robot`) puts every body in
